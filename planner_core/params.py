@@ -1,0 +1,63 @@
+"""Planner parameters: one pydantic model shared by the CLI, the API and the plan document.
+
+Lengths are metres in the mesh frame after `units` and `scale`; angles are degrees.
+Defaults are the paper's (Table 2 of skeleton-spiral-cpp, read at 1 mm = 1 m).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+UNIT_METRES = {"m": 1.0, "cm": 0.01, "mm": 0.001, "ft": 0.3048, "in": 0.0254}
+
+
+class PlanParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    units: Literal["m", "cm", "mm", "ft", "in"] = Field("m", description="Unit the mesh file is drawn in.")
+    scale: float = Field(1.0, gt=0, le=1e6, description="Factor applied after `units` (for scale models).")
+    up_axis: Literal["z", "y"] = Field("z", description="Mesh up axis; y-up meshes are rotated +90 deg about x.")
+    view_distance: float = Field(20.0, gt=0, le=10_000, description="Camera to surface distance d_view, metres.")
+    safe_distance: float = Field(2.0, gt=0, le=1_000, description="Least clearance of any flown point from the structure, metres.")
+    curve_step: float = Field(2.0, gt=0, le=10_000, description="Sampling interval d_curve along skeleton curves, metres.")
+    angle_step_deg: float = Field(40.0, gt=0, lt=360, description="Angular increment d_angle of the radial rays, degrees.")
+    start_angle_deg: float = Field(0.0, ge=-360, le=360, description="Initial ray angle theta_start, degrees.")
+    fov_deg: float = Field(120.0, gt=0, lt=180, description="Full aperture of the viewing cone, degrees.")
+    max_range: float | None = Field(None, gt=0, le=20_000, description="Farthest visible distance, metres; default 1.5 x view_distance.")
+    voxel_size: float | None = Field(None, gt=0, le=10_000, description="Occupancy voxel edge, metres; default about 1/96 of the longest side.")
+    coverage_target: float = Field(0.95, ge=0, le=1, description="Fraction of facets to cover; gaps are filled until it is reached.")
+    max_triangles: int = Field(2_000_000, ge=1, le=20_000_000, description="Largest mesh accepted, triangles.")
+    ground_z: float | None = Field(None, description="Ground height in the mesh frame, metres; default the mesh's lowest point. Nothing is flown below ground_z + safe_distance.")
+    gap_fill_time_s: float = Field(10.0, ge=0, le=3600, description="Time budget for densifying and gap filling, seconds.")
+
+    @model_validator(mode="after")
+    def _check_ranges(self) -> "PlanParams":
+        if self.safe_distance >= self.view_distance:
+            raise ValueError("safe_distance must be smaller than view_distance")
+        if self.max_range is not None and self.max_range < self.safe_distance:
+            raise ValueError("max_range must be at least safe_distance")
+        return self
+
+    @property
+    def effective_max_range(self) -> float:
+        return self.max_range if self.max_range is not None else 1.5 * self.view_distance
+
+    @property
+    def metres_per_unit(self) -> float:
+        return UNIT_METRES[self.units] * self.scale
+
+    def effective(self, voxel_size: float, ground_z: float) -> dict:
+        """Every parameter with the defaults that depend on the mesh filled in (for the plan document)."""
+        out = self.model_dump()
+        out["max_range"] = self.effective_max_range
+        out["voxel_size"] = voxel_size
+        out["ground_z"] = ground_z
+        return out
+
+
+# CLI flag name -> field (flags drop the _deg suffix: --angle-step sets angle_step_deg)
+def cli_flag(field: str) -> str:
+    name = field[:-4] if field.endswith("_deg") else field
+    return "--" + name.replace("_", "-")
