@@ -10,10 +10,12 @@ import numpy as np
 import trimesh
 
 
-def _union(parts: list[trimesh.Trimesh], union: bool) -> trimesh.Trimesh:
-    if not union:
-        return trimesh.util.concatenate(parts)
-    out = trimesh.boolean.union(parts, engine="manifold")
+def _union(parts: list[trimesh.Trimesh], union: bool, max_edge: float = 2.0) -> trimesh.Trimesh:
+    """Join the parts and split facets to at most `max_edge` metres, like a remeshed inspection
+    model (the paper's preprocessing): a 40 m facet can never lie whole inside one camera cone."""
+    out = trimesh.boolean.union(parts, engine="manifold") if union else trimesh.util.concatenate(parts)
+    v, f = trimesh.remesh.subdivide_to_size(out.vertices, out.faces, max_edge=max_edge, max_iter=20)
+    out = trimesh.Trimesh(v, f)
     out.merge_vertices()
     return out
 
@@ -24,7 +26,7 @@ def _cyl(radius: float, p0, p1, sections: int = 32) -> trimesh.Trimesh:
 
 def tower(height: float = 40.0, radius: float = 3.0, sections: int = 48) -> trimesh.Trimesh:
     """A plain cylinder standing on z=0."""
-    return _cyl(radius, [0, 0, 0], [0, 0, height], sections)
+    return _union([_cyl(radius, [0, 0, 0], [0, 0, height], sections)], union=False)
 
 
 def tower_two_arms(height: float = 40.0, radius: float = 2.5, arm_length: float = 14.0,
@@ -76,5 +78,4 @@ def wind_turbine(hub_height: float = 80.0, blade_length: float = 40.0, union: bo
 def box_building(width: float = 20.0, depth: float = 12.0, height: float = 30.0) -> trimesh.Trimesh:
     """A box standing on z=0, subdivided so facets are a few metres across."""
     box = trimesh.creation.box(extents=[width, depth, height]).apply_translation([0, 0, height / 2])
-    v, f = trimesh.remesh.subdivide_to_size(box.vertices, box.faces, max_edge=3.0)
-    return trimesh.Trimesh(v, f)
+    return _union([box], union=False)

@@ -1,0 +1,236 @@
+"""The pipeline: load -> occupancy -> skeleton -> viewpoints -> safety -> visibility -> coverage
+-> route -> stats. Each stage is its own module; this one only wires them and keeps the books."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pydantic
+
+from .coverage import fill_gaps, redundant_order
+from .errors import InputError, PlanningFailed
+from .load import LoadedMesh, load_mesh
+from .occupancy import auto_voxel_size, build_occupancy
+from .params import PlanParams
+from .raycast import RayCaster
+from .route import DetourPlanner, RouteBuilder, Stop, cheapest_insertion, finalize
+from .safety import SafetyModel
+from .skeleton import extract_skeleton
+from .types import Plan, Route, Viewpoints
+from .viewpoints import spiral_viewpoints
+from .visibility import VisibilityModel
+
+MAX_GRID_CELLS = 40_000_000   # occupancy voxels; past this the voxel_size is too small for the model
+
+# where each stage ends, as a fraction of the whole plan (for progress reports)
+STAGE_END = {"load": 0.05, "occupancy": 0.12, "skeleton": 0.18, "viewpoints": 0.25, "safety": 0.35,
+             "visibility": 0.55, "coverage": 0.8, "route": 0.95, "stats": 1.0}
+
+
+def parse_params(params) -> PlanParams:
+    if isinstance(params, PlanParams):
+        return params
+    try:
+        return PlanParams(**(params or {}))
+    except pydantic.ValidationError as exc:
+        errs = [{"field": ".".join(str(x) for x in e["loc"]) or "params", "message": e["msg"]} for e in exc.errors()]
+        raise InputError("invalid parameters: " + "; ".join(f"{e['field']}: {e['message']}" for e in errs),
+                         code="invalid_params", details={"errors": errs}) from None
+
+
+class _Pool:
+    """Every viewpoint generated so far, what it sees, and whether it is still in the plan."""
+
+    def __init__(self):
+        self.vps = Viewpoints.empty()
+        self.seen: list[np.ndarray] = []
+        self.alive = np.zeros(0, bool)
+
+    def add(self, vps: Viewpoints, seen: list[np.ndarray]) -> np.ndarray:
+        start = len(self.vps)
+        self.vps = Viewpoints.concat([self.vps, vps])
+        self.seen += list(seen)
+        self.alive = np.concatenate([self.alive, np.ones(len(vps), bool)])
+        return np.arange(start, start + len(vps))
+
+    def covered(self, n_facets: int) -> np.ndarray:
+        out = np.zeros(n_facets, bool)
+        for i in np.nonzero(self.alive)[0]:
+            out[self.seen[i]] = True
+        return out
+
+
+def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
+    params = parse_params(params)
+    timings: dict[str, float] = {}
+    warnings: list[str] = []
+    counters: dict[str, int] = {}
+    clock = [time.perf_counter()]
+
+    def done(stage):
+        now = time.perf_counter()
+        timings[stage] = round(timings.get(stage, 0.0) + now - clock[0], 4)
+        clock[0] = now
+        if progress is not None:
+            progress(stage, STAGE_END[stage])
+
+    started = clock[0]
+    # 1. load
+    loaded = mesh if isinstance(mesh, LoadedMesh) else load_mesh(mesh, params, filename=filename)
+    warnings += loaded.warnings
+    surface = loaded.surface
+    V, F = np.asarray(surface.vertices), np.asarray(surface.faces)
+    n_facets = len(F)
+    ground_z = float(params.ground_z) if params.ground_z is not None else float(surface.bounds[0][2])
+    voxel = float(params.voxel_size) if params.voxel_size else auto_voxel_size(surface.extents)
+    cells = np.prod(np.ceil(surface.extents / voxel) + 7)
+    if cells > MAX_GRID_CELLS:
+        raise InputError(f"voxel_size {voxel:g} m is too small for a {np.max(surface.extents):.1f} m model "
+                         f"({cells:.3g} voxels): use at least {np.max(surface.extents) / 300:.3g} m",
+                         code="invalid_params", details={"errors": [{"field": "voxel_size", "message": "too small"}]})
+    # facets resting on the ground (every vertex at ground level) cannot be seen from the air
+    ground_facets = V[F][:, :, 2].max(axis=1) <= ground_z + 1e-3 * float(np.max(surface.extents))
+    inspectable = ~ground_facets
+    done("load")
+
+    # 2. occupancy and skeleton
+    caster = RayCaster(V, F)
+    occ = build_occupancy(V, F, voxel, caster)
+    done("occupancy")
+    skeleton = extract_skeleton(occ, params.view_distance)
+    done("skeleton")
+
+    safety = SafetyModel(V, F, occ, params.safe_distance, ground_z)
+    vis = VisibilityModel(V, F, caster, params.fov_deg, params.effective_max_range)
+    pool = _Pool()
+    push_limit = params.view_distance
+
+    def generate(curves=None, offsets=None, sample_offset=0.0):
+        cand = spiral_viewpoints(skeleton, caster, occ, params.view_distance, params.curve_step,
+                                 params.angle_step_deg, params.start_angle_deg, curves=curves,
+                                 start_offsets_deg=offsets, sample_offset=sample_offset)
+        t0 = time.perf_counter()
+        safe, info = safety.filter_viewpoints(cand, push_limit)
+        t1 = time.perf_counter()
+        seen = vis.visible_facets(safe.position, safe.direction)
+        keep = np.array([len(s) > 0 for s in seen], bool)
+        t2 = time.perf_counter()
+        for k, val in (("candidates", len(cand)), ("pushed", info["pushed"]), ("unsafe_dropped", info["dropped"]),
+                       ("blind_dropped", int((~keep).sum()))):
+            counters[k] = counters.get(k, 0) + val
+        timings["safety"] = round(timings.get("safety", 0.0) + t1 - t0, 4)
+        timings["visibility"] = round(timings.get("visibility", 0.0) + t2 - t1, 4)
+        clock[0] += (t2 - t0)  # accounted to safety and visibility, not to the caller's stage
+        return safe.take(np.nonzero(keep)[0]), [s for s, k in zip(seen, keep) if k]
+
+    # 3-5. spiral viewpoints, safety, visibility
+    pool.add(*generate())
+    done("viewpoints")
+    def inspectable_share(cov):
+        return float(cov[inspectable].mean()) if inspectable.any() else 1.0
+
+    first_pass = inspectable_share(pool.covered(n_facets))
+    densified = False
+    if first_pass < params.coverage_target:
+        # densify: half-step samples between the regular ones keep the spiral order
+        pool.add(*generate(sample_offset=0.5))
+        densified = True
+    done("visibility")
+
+    # 7a. the spiral route (the paper's joining, with the 10-degree retry on an unsafe entry)
+    def regenerate(c, offset_deg):
+        pool.alive[pool.vps.curve == c] = False
+        for off in ((0.0, 0.5) if densified else (0.0,)):
+            pool.add(*generate(curves=[c], offsets={c: offset_deg}, sample_offset=off))
+        return bool(np.any(pool.alive & (pool.vps.curve == c)))
+
+    builder = RouteBuilder(skeleton, safety, params.view_distance, regenerate=regenerate)
+    stops = builder.assemble(lambda: (pool.vps, pool.alive))
+    in_route = {s.vp for s in stops if s.vp is not None}
+    pool.alive[:] = False
+    pool.alive[list(in_route)] = True
+    done("route")
+
+    # 6. coverage: gap filling up to the target, then pruning of redundant viewpoints
+    covered = pool.covered(n_facets)
+    deadline = time.perf_counter() + params.gap_fill_time_s
+    gap_vps, gap_seen, rounds = fill_gaps(covered, inspectable, params.coverage_target, vis, safety,
+                                          params.view_distance, deadline)
+    if len(gap_vps):
+        for idx in pool.add(gap_vps, gap_seen):
+            stops.insert(cheapest_insertion(stops, pool.vps.position[idx]), Stop(int(idx), pool.vps.position[idx]))
+    if inspectable_share(covered) < params.coverage_target and time.perf_counter() >= deadline:
+        warnings.append(f"gap filling stopped at its time budget ({params.gap_fill_time_s:g} s)")
+    alive_idx = [s.vp for s in stops if s.vp is not None]
+    removed = redundant_order([pool.seen[i] for i in alive_idx], n_facets)
+    removed_vp = {alive_idx[r] for r in removed}
+    stops = [s for s in stops if s.vp is None or s.vp not in removed_vp]
+    counters["gap_fill_viewpoints"] = len(gap_vps)
+    counters["pruned"] = len(removed_vp)
+    done("coverage")
+
+    # 7b. every segment certified, detours where needed
+    bounds = surface.bounds
+    detours = DetourPlanner(safety, bounds, margin=params.view_distance + 2 * params.safe_distance)
+    stops, dropped, n_detours = finalize(stops, safety, detours)
+    if dropped:
+        warnings.append(f"{len(dropped)} viewpoints could not be reached safely and were dropped")
+    counters["detours"] = n_detours
+    counters["unreachable_dropped"] = len(dropped)
+    counters["branch_retries"] = len(builder.retries)
+    done("route")
+
+    if not any(s.vp is not None for s in stops):
+        raise PlanningFailed("no safe viewpoint sees the structure: reduce safe_distance or view_distance, or check the mesh scale",
+                             code="no_viewpoints")
+
+    # stats, recounted from what is flown
+    order = [s.vp for s in stops if s.vp is not None]
+    remap = {vp: i for i, vp in enumerate(order)}
+    final = pool.vps.take(order)
+    final_seen = [pool.seen[i] for i in order]
+    covered = np.zeros(n_facets, bool)
+    for s in final_seen:
+        covered[s] = True
+    areas = surface.area_faces
+    path = np.array([s.point for s in stops])
+    route = Route(path=path, path_viewpoints=[None if s.vp is None else remap[s.vp] for s in stops], dropped=dropped)
+    min_clear = safety.min_clearance(path, spacing=min(params.safe_distance / 4.0, voxel))
+    coverage = float(covered.mean())
+    coverage_insp = inspectable_share(covered)
+    if coverage_insp < params.coverage_target:
+        warnings.append(f"coverage of inspectable facets {coverage_insp:.4f} is below the target {params.coverage_target:g}: "
+                        f"{int((~covered & inspectable).sum())} facets are not seen from any safe viewpoint")
+    if ground_facets.any():
+        warnings.append(f"{int(ground_facets.sum())} facets rest on the ground (z = {ground_z:g} m) and cannot be "
+                        "seen from the air; coverage_inspectable leaves them out")
+    total_area = float(areas.sum())
+    stats = {
+        "coverage": coverage,
+        "coverage_area": float(areas[covered].sum() / total_area) if total_area > 0 else 0.0,
+        "covered_facets": int(covered.sum()),
+        "facets": int(n_facets),
+        "uncovered_facets": int((~covered).sum()),
+        "coverage_inspectable": coverage_insp,
+        "ground_facets": int(ground_facets.sum()),
+        "viewpoints": len(final),
+        "path_length": route.length,
+        "min_clearance": min_clear,
+        "coverage_first_pass": first_pass,
+        "densified": densified,
+        "skeleton_curves": len(skeleton.curves),
+        "voxel_size": voxel,
+        "rays_cast": int(vis.rays_cast),
+        **counters,
+        "timings": {},
+        "warnings": warnings,
+    }
+    done("stats")
+    stats["timings"] = {**timings, "total": round(time.perf_counter() - started, 4)}
+    mesh_info = {"triangles": loaded.triangles, "watertight": loaded.watertight, "bodies": loaded.bodies,
+                 "bounds": np.round(surface.bounds, 6).tolist(), "sha256": loaded.sha256}
+    if loaded.filename:
+        mesh_info["filename"] = loaded.filename
+    return Plan(params=params.effective(voxel, ground_z), mesh=mesh_info, skeleton=skeleton, viewpoints=final,
+                route=route, stats=stats, facet_covered=covered)

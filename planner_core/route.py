@@ -1,0 +1,333 @@
+"""Stage 7, route: the spiral path.
+
+Each tree of the skeleton is flown from its root: the root curve as one spiral; every other curve
+as a bidirectional spiral (out along one spiral of its double spiral, round its tip through a
+connection point d_view beyond the tip, back along the other). At a branch node the curves leaving
+it are visited counterclockwise about the incoming curve, each entered at the nearer of its two open
+ends; an unsafe entry rotates that curve's theta_start by 10 degrees and regenerates it (paper
+3.3.2). Finally every segment is certified; an unsafe one gets a detour on a clearance grid, and a
+viewpoint that cannot be reached safely is dropped and reported.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from .safety import SafetyModel
+from .types import Skeleton, Viewpoints
+
+RETRY_STEP_DEG = 10.0
+
+
+@dataclass
+class Stop:
+    """One point of the route: a viewpoint (vp index) or a bare waypoint (connection, detour)."""
+
+    vp: int | None
+    point: np.ndarray
+
+
+def _curve_spirals(vps: Viewpoints, alive: np.ndarray, c: int) -> tuple[list[int], list[int]]:
+    """(outward spiral, return spiral) of curve c: side +1 by increasing sample, side -1 decreasing."""
+    idx = np.nonzero(alive & (vps.curve == c))[0]
+    a = idx[vps.side[idx] >= 0]
+    b = idx[vps.side[idx] < 0]
+    a = a[np.argsort(vps.sample[a], kind="stable")]
+    b = b[np.argsort(-vps.sample[b], kind="stable")]
+    return a.tolist(), b.tolist()
+
+
+class RouteBuilder:
+    def __init__(self, skeleton: Skeleton, safety: SafetyModel, view_distance: float, regenerate=None):
+        """`regenerate(curve, start_offset_deg) -> bool` replaces curve's viewpoints in the pool
+        (the pipeline owns the pool) and returns whether any remain."""
+        self.sk = skeleton
+        self.safety = safety
+        self.view_distance = view_distance
+        self.regenerate = regenerate
+        self.retries: dict[int, float] = {}
+
+    def children(self, node: int) -> list[int]:
+        return [int(c) for c in np.nonzero(self.sk.curve_nodes[:, 0] == node)[0]]
+
+    def _ccw(self, node: int, incoming: np.ndarray, current: np.ndarray, kids: list[int]) -> list[int]:
+        """Order child curves counterclockwise about the incoming direction, starting from the
+        current position's bearing around the node."""
+        t = incoming / max(np.linalg.norm(incoming), 1e-12)
+        ref = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        u = ref - np.dot(ref, t) * t
+        u /= np.linalg.norm(u)
+        v = np.cross(t, u)
+        centre = self.sk.nodes[node]
+
+        def bearing(p):
+            d = p - centre
+            return np.arctan2(np.dot(d, v), np.dot(d, u))
+
+        start = bearing(current)
+        def key(c):
+            curve = self.sk.curves[c]
+            return (bearing(curve[min(len(curve) - 1, 4)]) - start) % (2 * np.pi)
+        return sorted(kids, key=key)
+
+    def assemble(self, vps_getter) -> list[Stop]:
+        """The stop sequence over all trees. `vps_getter()` returns (pool, alive) as they are now."""
+        stops: list[Stop] = []
+        sk = self.sk
+        deg = sk.node_degree()
+        roots = [int(c) for c in range(len(sk.curves))
+                 if deg[sk.curve_nodes[c][0]] == 1 and not np.any(sk.curve_nodes[:, 1] == sk.curve_nodes[c][0])]
+        roots.sort(key=lambda c: (c != sk.primary, sk.curves[c][0][2]))
+        done_curves: set[int] = set()
+        while roots:
+            root = roots.pop(0)
+            if stops:  # next tree: the root nearest the current end
+                here = stops[-1].point
+                roots.insert(0, root)
+                roots.sort(key=lambda c: np.linalg.norm(sk.curves[c][0] - here))
+                root = roots.pop(0)
+            pool, alive = vps_getter()
+            a, _ = _curve_spirals(pool, alive, root)
+            stops += [Stop(i, pool.position[i]) for i in a]
+            done_curves.add(root)
+            end_node = int(sk.curve_nodes[root][1])
+            self._visit_children(end_node, root, stops, vps_getter, done_curves)
+        return stops
+
+    def _visit_children(self, node, parent_curve, stops, vps_getter, done):
+        curve = self.sk.curves[parent_curve]
+        incoming = curve[-1] - curve[max(0, len(curve) - 5)]
+        kids = [c for c in self.children(node) if c not in done]
+        if not kids:
+            return
+        current = stops[-1].point if stops else self.sk.nodes[node]
+        for c in self._ccw(node, incoming, current, kids):
+            done.add(c)
+            self._fly_branch(c, stops, vps_getter, done)
+
+    def _fly_branch(self, c, stops, vps_getter, done):
+        pool, alive = vps_getter()
+        out, back = self._enter(c, stops, vps_getter)
+        pool, alive = vps_getter()
+        stops += [Stop(i, pool.position[i]) for i in out]
+        far = int(self.sk.curve_nodes[c][1])
+        if self.children(far) and any(k not in done for k in self.children(far)):
+            self._visit_children(far, c, stops, vps_getter, done)
+        else:
+            tip = self._connection_point(c)
+            if tip is not None:
+                stops.append(Stop(None, tip))
+        stops += [Stop(i, pool.position[i]) for i in back]
+
+    def _enter(self, c, stops, vps_getter):
+        """The branch's two spirals, entered at the nearer open end; retried with a rotated start
+        angle while the entry segment is unsafe."""
+        here = stops[-1].point if stops else None
+        for attempt in range(int(360 / RETRY_STEP_DEG)):
+            pool, alive = vps_getter()
+            a, b = _curve_spirals(pool, alive, c)
+            if not a and not b:
+                return [], []
+            first_a = pool.position[a[0]] if a else None
+            last_b = pool.position[b[-1]] if b else None
+            if here is None:
+                return a, b
+            if first_a is None or (last_b is not None and np.linalg.norm(last_b - here) < np.linalg.norm(first_a - here)):
+                out, back, entry = b[::-1], a[::-1], last_b
+            else:
+                out, back, entry = a, b, first_a
+            if self.regenerate is None or self.safety.segments_clear(here[None], entry[None])[0]:
+                return out, back
+            self.retries[c] = (attempt + 1) * RETRY_STEP_DEG
+            if not self.regenerate(c, self.retries[c]):
+                return [], []
+        return out, back  # no rotation gave a safe entry: the detour stage connects it
+
+    def _connection_point(self, c) -> np.ndarray | None:
+        curve = self.sk.curves[c]
+        t = curve[-1] - curve[max(0, len(curve) - 5)]
+        n = np.linalg.norm(t)
+        if n < 1e-9:
+            return None
+        p = curve[-1] + t / n * self.view_distance
+        return p if self.safety.points_ok(p[None])[0] else None
+
+
+class DetourPlanner:
+    """Shortest collision-free polylines on a clearance grid (A*, 26-neighbour), then shortcut
+    with certified straight segments. The grid is built on first use."""
+
+    def __init__(self, safety: SafetyModel, bounds: np.ndarray, margin: float, cells_long_side: int = 72):
+        self.safety = safety
+        self.bounds = np.asarray(bounds, dtype=np.float64)
+        self.margin = margin
+        self.cells = cells_long_side
+        self.free = None
+        self.calls = 0
+
+    def _build(self):
+        """Free cells from a distance transform of the occupancy pooled to the cell size: the shell
+        voxels hold every surface point, so the distance to the nearest solid cell, less the cells'
+        half diagonals, bounds the clearance from below. Final segments are certified exactly."""
+        occ = self.safety.occupancy
+        lo = self.bounds[0] - self.margin
+        hi = self.bounds[1] + self.margin
+        lo[2] = max(lo[2], self.safety.min_z)
+        h = max(occ.voxel, float(np.max(hi - lo)) / self.cells)
+        shape = np.maximum(2, np.ceil((hi - lo) / h).astype(int) + 1)
+        self.lo, self.h, self.shape = lo, h, shape
+        # solid cells: any solid voxel whose centre falls within the cell
+        solid_idx = np.argwhere(occ.solid)
+        centres = occ.centers(solid_idx)
+        cell = np.round((centres - lo) / h).astype(int)
+        inside = np.all((cell >= 0) & (cell < shape), axis=1)
+        solid = np.zeros(shape, bool)
+        solid[tuple(cell[inside].T)] = True
+        below = int(np.floor((self.safety.min_z - lo[2]) / h))
+        dist = ndimage.distance_transform_edt(~solid, sampling=h) if solid.any() else np.full(shape, np.inf)
+        slack = h * np.sqrt(3) / 2.0 + occ.voxel * np.sqrt(3)
+        free = dist >= self.safety.safe_distance + slack + h * np.sqrt(3) / 2.0
+        zc = lo[2] + np.arange(shape[2]) * h
+        free &= (zc >= self.safety.min_z)[None, None, :]
+        self.free = free
+
+    def _cell(self, p):
+        return tuple(np.clip(np.round((p - self.lo) / self.h).astype(int), 0, self.shape - 1))
+
+    def _centre(self, c):
+        return self.lo + np.array(c) * self.h
+
+    def _anchor(self, p):
+        """A free cell reachable from p by a certified straight segment."""
+        c = np.array(self._cell(p))
+        r = 3
+        lo = np.maximum(c - r, 0)
+        hi = np.minimum(c + r + 1, self.shape)
+        box = np.indices(hi - lo).reshape(3, -1).T + lo
+        box = box[self.free[box[:, 0], box[:, 1], box[:, 2]]]
+        if len(box) == 0:
+            return None
+        cen = self.lo + box * self.h
+        order = np.argsort(np.linalg.norm(cen - p, axis=1))[:24]
+        ok = self.safety.segments_clear(np.broadcast_to(p, (len(order), 3)), cen[order])
+        for j, good in zip(order, ok):
+            if good:
+                return tuple(box[j])
+        return None
+
+    def find(self, a: np.ndarray, b: np.ndarray, max_expansions: int = 300_000) -> np.ndarray | None:
+        """Intermediate waypoints (k, 3) of a safe polyline a -> ... -> b, or None."""
+        self.calls += 1
+        if self.free is None:
+            self._build()
+        s, g = self._anchor(a), self._anchor(b)
+        if s is None or g is None:
+            return None
+        free = self.free
+        offsets = [o for o in itertools.product((-1, 0, 1), repeat=3) if o != (0, 0, 0)]
+        steps = [(o, float(np.sqrt(sum(x * x for x in o)))) for o in offsets]
+        gx = np.array(g)
+        openq = [(0.0, 0.0, s)]
+        came = {s: None}
+        cost = {s: 0.0}
+        found = False
+        expansions = 0
+        while openq and expansions < max_expansions:
+            _, gc, cur = heapq.heappop(openq)
+            if cur == g:
+                found = True
+                break
+            if gc > cost.get(cur, np.inf):
+                continue
+            expansions += 1
+            for o, w in steps:
+                nb = (cur[0] + o[0], cur[1] + o[1], cur[2] + o[2])
+                if not (0 <= nb[0] < self.shape[0] and 0 <= nb[1] < self.shape[1] and 0 <= nb[2] < self.shape[2]):
+                    continue
+                if not free[nb]:
+                    continue
+                nc = gc + w
+                if nc < cost.get(nb, np.inf):
+                    cost[nb] = nc
+                    came[nb] = cur
+                    hdist = float(np.linalg.norm(np.array(nb) - gx))
+                    heapq.heappush(openq, (nc + hdist, nc, nb))
+        if not found:
+            return None
+        cells = []
+        cur = g
+        while cur is not None:
+            cells.append(cur)
+            cur = came[cur]
+        cells.reverse()
+        poly = np.vstack([a, np.array([self._centre(c) for c in cells]), b])
+        return self._shortcut(poly)
+
+    def _shortcut(self, poly: np.ndarray) -> np.ndarray | None:
+        """Greedy string pulling: from each kept point jump to the farthest point with a certified segment."""
+        keep = [0]
+        i = 0
+        n = len(poly)
+        while i < n - 1:
+            cand = np.arange(n - 1, i, -1)
+            ok = self.safety.segments_clear(np.broadcast_to(poly[i], (len(cand), 3)), poly[cand])
+            j = int(cand[np.argmax(ok)]) if ok.any() else None
+            if j is None:
+                return None
+            keep.append(j)
+            i = j
+        return poly[keep[1:-1]]
+
+
+def finalize(stops: list[Stop], safety: SafetyModel, detours: DetourPlanner) -> tuple[list[Stop], list[int], int]:
+    """Certify every segment; detour the unsafe ones; drop viewpoints that cannot be reached.
+    Returns (stops with detour points, dropped viewpoints, detours inserted)."""
+    # bare waypoints (connection points) that are themselves unsafe cannot be flown
+    stops = [s for s in stops if s.vp is not None or safety.points_ok(s.point[None])[0]]
+    if len(stops) < 2:
+        return stops, [], 0
+    pts = np.array([s.point for s in stops])
+    ok = safety.segments_clear(pts[:-1], pts[1:])
+    if ok.all():
+        return stops, [], 0
+    out = [stops[0]]
+    dropped: list[int] = []
+    n_detours = 0
+    i = 1
+    while i < len(stops):
+        nxt = stops[i]
+        prev = out[-1]
+        straight_ok = ok[i - 1] if prev is stops[i - 1] else safety.segments_clear(prev.point[None], nxt.point[None])[0]
+        if straight_ok:
+            out.append(nxt)
+            i += 1
+            continue
+        way = detours.find(prev.point, nxt.point)
+        if way is not None:
+            out += [Stop(None, p) for p in way]
+            out.append(nxt)
+            n_detours += 1
+        elif nxt.vp is not None:
+            dropped.append(nxt.vp)
+        i += 1
+    return out, dropped, n_detours
+
+
+def cheapest_insertion(stops: list[Stop], point: np.ndarray) -> int:
+    """Index at which inserting `point` lengthens the path least."""
+    if len(stops) < 2:
+        return len(stops)
+    pts = np.array([s.point for s in stops])
+    a, b = pts[:-1], pts[1:]
+    extra = np.linalg.norm(a - point, axis=1) + np.linalg.norm(b - point, axis=1) - np.linalg.norm(b - a, axis=1)
+    j = int(np.argmin(extra))
+    # appending at either end may be cheaper than any interior edge
+    end_costs = [np.linalg.norm(pts[0] - point), np.linalg.norm(pts[-1] - point)]
+    if min(end_costs) < extra[j]:
+        return 0 if end_costs[0] <= end_costs[1] else len(stops)
+    return j + 1

@@ -1,0 +1,163 @@
+"""Stage 4, safety: exact clearance from the structure, for viewpoints and for flown segments.
+
+Clearance queries are exact point-to-triangle distances over the triangles near the query (a k-d
+tree of triangle centres on a copy of the surface split so no triangle is wider than a voxel; the
+split copy is the same surface, so distances are unchanged). A segment is certified safe by
+bisection with the 1-Lipschitz bound: between two points h apart whose clearances are d1 and d2, no
+point is closer than (d1 + d2 - h) / 2. Nothing is flown inside the occupancy or below the ground.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from .types import Occupancy, Viewpoints
+
+
+class SafetyModel:
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, occupancy: Occupancy, safe_distance: float,
+                 ground_z: float):
+        self.safe_distance = float(safe_distance)
+        self.occupancy = occupancy
+        self.min_z = float(ground_z) + self.safe_distance
+        max_edge = max(occupancy.voxel, 1e-3)
+        v, f = trimesh.remesh.subdivide_to_size(vertices, faces, max_edge=max_edge, max_iter=24)
+        self.triangles = np.asarray(v, dtype=np.float64)[np.asarray(f)]
+        centres = self.triangles.mean(axis=1)
+        self.tri_radius = float(np.max(np.linalg.norm(self.triangles - centres[:, None], axis=2)))
+        self.tree = cKDTree(centres)
+        self.queries = 0  # distance evaluations, for the benchmark
+
+    # -- distances -------------------------------------------------------------------------------
+    def distance(self, points: np.ndarray, cap: float) -> np.ndarray:
+        """Exact distance to the surface, but values at or beyond `cap` come back as `cap`.
+
+        The k triangles with the nearest centres are measured exactly; the answer is certified when
+        it is no farther than the k-th centre distance minus the largest triangle radius (no other
+        triangle can be closer), else those points fall back to every triangle within reach.
+        """
+        points = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        self.queries += len(points)
+        out = np.full(len(points), float(cap))
+        if len(points) == 0:
+            return out
+        k = min(16, len(self.triangles))
+        reach = cap + self.tri_radius
+        dk, ik = self.tree.query(points, k=k, distance_upper_bound=reach)
+        dk, ik = dk.reshape(len(points), k), ik.reshape(len(points), k)
+        valid = np.isfinite(dk)
+        if valid.any():
+            p_idx = np.nonzero(valid)[0]
+            t_idx = ik[valid]
+            closest = trimesh.triangles.closest_point(self.triangles[t_idx], points[p_idx])
+            d = np.linalg.norm(closest - points[p_idx], axis=1)
+            np.minimum.at(out, p_idx, d)
+        # certified when fewer than k centres were in reach (all were measured) or the bound holds
+        unsure = valid[:, -1] & (out > dk[:, -1] - self.tri_radius)
+        for i in np.nonzero(unsure)[0]:
+            cand = self.tree.query_ball_point(points[i], r=min(out[i], cap) + self.tri_radius)
+            if cand:
+                closest = trimesh.triangles.closest_point(self.triangles[cand], np.broadcast_to(points[i], (len(cand), 3)))
+                out[i] = min(out[i], float(np.linalg.norm(closest - points[i], axis=1).min()))
+        return np.minimum(out, cap)
+
+    # -- points ----------------------------------------------------------------------------------
+    def points_ok(self, points: np.ndarray) -> np.ndarray:
+        points = np.atleast_2d(points)
+        ok = (points[:, 2] >= self.min_z - 1e-9) & ~self.occupancy.occupied(points)
+        if ok.any():
+            ok[ok] = self.distance(points[ok], self.safe_distance) >= self.safe_distance
+        return ok
+
+    def filter_viewpoints(self, vps: Viewpoints, push_limit: float) -> tuple[Viewpoints, dict]:
+        """Keep safe viewpoints; push unsafe ones outward along their ray (away from the target) in
+        steps of half the safe distance up to `push_limit` metres, and drop those still unsafe."""
+        pos = vps.position.copy()
+        ok = self.points_ok(pos)
+        n_bad = int((~ok).sum())
+        out_dir = -vps.direction
+        step = self.safe_distance / 2.0
+        pushed = np.zeros(len(vps), bool)
+        todo = np.nonzero(~ok)[0]
+        travelled = 0.0
+        while len(todo) and travelled < push_limit:
+            travelled += step
+            trial = vps.position[todo] + out_dir[todo] * travelled
+            # lifting out of the ground is also a push: raise to the floor of the flyable space
+            trial[:, 2] = np.maximum(trial[:, 2], self.min_z)
+            good = self.points_ok(trial)
+            pos[todo[good]] = trial[good]
+            pushed[todo[good]] = True
+            todo = todo[~good]
+        keep = ok | pushed
+        out = Viewpoints(pos[keep], vps.direction[keep], vps.target[keep], vps.curve[keep], vps.sample[keep], vps.side[keep])
+        # a lifted viewpoint looks at its target again
+        d = out.target - out.position
+        n = np.linalg.norm(d, axis=1, keepdims=True)
+        out.direction = np.where(n > 1e-9, d / np.maximum(n, 1e-12), out.direction)
+        return out, {"unsafe": n_bad, "pushed": int(pushed.sum()), "dropped": int(len(vps) - keep.sum())}
+
+    # -- segments --------------------------------------------------------------------------------
+    def segments_clear(self, a: np.ndarray, b: np.ndarray, tol: float | None = None) -> np.ndarray:
+        """True where the whole segment a-b keeps the safe distance (certified, within `tol`) and
+        stays out of the occupancy and above the ground."""
+        a = np.atleast_2d(np.asarray(a, dtype=np.float64))
+        b = np.atleast_2d(np.asarray(b, dtype=np.float64))
+        n = len(a)
+        ok = np.ones(n, bool)
+        if n == 0:
+            return ok
+        safe = self.safe_distance
+        tol = 1e-3 * safe if tol is None else tol
+        ok &= (a[:, 2] >= self.min_z - 1e-9) & (b[:, 2] >= self.min_z - 1e-9)
+        ok &= self._outside_occupancy(a, b)
+        # bisection certificate on all segments at once
+        seg = np.nonzero(ok)[0]
+        pa, pb = a[seg], b[seg]
+        owner = seg.copy()
+        # a small cap keeps each k-d query local; long segments are bisected until certifiable
+        cap = safe + max(safe, 4.0 * self.occupancy.voxel) + tol
+        da, db = self.distance(pa, cap), self.distance(pb, cap)
+        while len(owner):
+            h = np.linalg.norm(pb - pa, axis=1)
+            bad = (da < safe) | (db < safe)
+            ok[owner[bad]] = False
+            certified = (da + db - h) / 2.0 >= safe - tol
+            live = ~bad & ~certified & ok[owner]
+            if not live.any():
+                break
+            pa, pb, da, db, owner = pa[live], pb[live], da[live], db[live], owner[live]
+            mid = (pa + pb) / 2.0
+            dm = self.distance(mid, cap)
+            pa, pb = np.vstack([pa, mid]), np.vstack([mid, pb])
+            da, db = np.concatenate([da, dm]), np.concatenate([dm, db])
+            owner = np.concatenate([owner, owner])
+        return ok
+
+    def _outside_occupancy(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """No sample every half voxel along the segment lies in a solid voxel (keeps paths out of
+        hollow interiors that are reachable through openings)."""
+        length = np.linalg.norm(b - a, axis=1)
+        n = np.maximum(2, np.ceil(length / (0.5 * self.occupancy.voxel)).astype(int) + 1)
+        ok = np.ones(len(a), bool)
+        for s in range(0, len(a), 4096):
+            sl = slice(s, s + 4096)
+            m = int(n[sl].max())
+            t = np.linspace(0.0, 1.0, m)
+            pts = a[sl, None] + (b[sl] - a[sl])[:, None] * t[None, :, None]
+            occ = self.occupancy.occupied(pts.reshape(-1, 3)).reshape(len(pts), m)
+            ok[sl] = ~occ.any(axis=1)
+        return ok
+
+    def min_clearance(self, path: np.ndarray, spacing: float) -> float:
+        """Least distance from the structure of points every `spacing` metres along the path."""
+        if len(path) == 0:
+            return float("nan")
+        pts = [path[:1]]
+        for p, q in zip(path[:-1], path[1:]):
+            n = max(1, int(np.ceil(np.linalg.norm(q - p) / spacing)))
+            pts.append(p + (q - p) * (np.arange(1, n + 1) / n)[:, None])
+        pts = np.vstack(pts)
+        return float(self.distance(pts, 10.0 * self.safe_distance).min())
