@@ -16,11 +16,14 @@ from .safety import SafetyModel
 from .types import Viewpoints
 from .visibility import VisibilityModel
 
-BATCH_FACETS = 192
+BATCH_FACETS = 24
 
 
 def gap_candidates(uncovered: np.ndarray, vertices: np.ndarray, faces: np.ndarray, view_distance: float,
                    safety: SafetyModel, rng: np.random.Generator) -> Viewpoints:
+    """Safe viewpoints looking at a sample of uncovered facets: along the normal (either side) and
+    tilted 35 degrees off it, at d_view, 0.6 d_view and 0.3 d_view, so facets in recesses (between
+    legs, under arms) get a line of sight."""
     pick = uncovered if len(uncovered) <= BATCH_FACETS else rng.choice(uncovered, BATCH_FACETS, replace=False)
     tri = vertices[faces[pick]]
     centre = tri.mean(axis=1)
@@ -28,16 +31,25 @@ def gap_candidates(uncovered: np.ndarray, vertices: np.ndarray, faces: np.ndarra
     nn = np.linalg.norm(normal, axis=1, keepdims=True)
     good = nn[:, 0] > 1e-12
     centre, normal = centre[good], normal[good] / nn[good]
+    helper = np.where(np.abs(normal[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    e1 = np.cross(normal, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(normal, e1)
+    tilt = np.radians(35.0)
+    axes = [normal] + [np.cos(tilt) * normal + np.sin(tilt) * e for e in (e1, -e1, e2, -e2)]
     parts = []
-    for dist in (view_distance, 0.5 * view_distance):
+    for dist in (view_distance, 0.6 * view_distance, 0.3 * view_distance):
+        if dist <= safety.safe_distance:
+            continue
         for side in (1.0, -1.0):
-            pos = centre + side * normal * dist
-            ok = safety.points_ok(pos)
-            if ok.any():
-                d = centre[ok] - pos[ok]
-                d /= np.linalg.norm(d, axis=1, keepdims=True)
-                k = int(ok.sum())
-                parts.append(Viewpoints(pos[ok], d, centre[ok], np.full(k, -1), np.zeros(k), np.zeros(k, int)))
+            for axis in axes:
+                pos = centre + side * axis * dist
+                ok = safety.points_ok(pos)
+                if ok.any():
+                    d = centre[ok] - pos[ok]
+                    d /= np.linalg.norm(d, axis=1, keepdims=True)
+                    k = int(ok.sum())
+                    parts.append(Viewpoints(pos[ok], d, centre[ok], np.full(k, -1), np.zeros(k), np.zeros(k, int)))
     return Viewpoints.concat(parts)
 
 
@@ -55,7 +67,7 @@ def fill_gaps(covered: np.ndarray, eligible: np.ndarray, target: float, vis: Vis
     added, added_seen = [], []
     rounds = 0
     stale = 0
-    while share() < target and time.perf_counter() < deadline and stale < 3:
+    while share() < target and time.perf_counter() < deadline and stale < 4:
         rounds += 1
         uncovered = np.nonzero(~covered & eligible)[0]
         cand = gap_candidates(uncovered, vis.vertices, vis.faces, view_distance, safety, rng)
@@ -82,16 +94,45 @@ def fill_gaps(covered: np.ndarray, eligible: np.ndarray, target: float, vis: Vis
     return Viewpoints.concat(added), added_seen, rounds
 
 
-def redundant_order(seen: list[np.ndarray], n_facets: int, protect: np.ndarray | None = None) -> list[int]:
-    """Viewpoints that can go without losing any covered facet, removed greedily fewest-facets first."""
-    counts = np.bincount(np.concatenate(seen), minlength=n_facets) if seen and sum(map(len, seen)) else np.zeros(n_facets, int)
-    order = np.argsort([len(s) for s in seen], kind="stable")
-    removed = []
-    for i in order:
-        if protect is not None and protect[i]:
-            continue
-        s = seen[i]
-        if len(s) == 0 or counts[s].min() >= 2:
-            counts[s] -= 1
-            removed.append(int(i))
-    return removed
+def prune_route(stops: list, seen_of, n_facets: int, safety: SafetyModel) -> tuple[list, int]:
+    """Drop route stops that add nothing: a viewpoint every one of whose facets another kept
+    viewpoint also sees, or a bare connection point, but only where the straight bypass from its
+    predecessor to its successor is certified safe (pruning never creates a detour).
+    Viewpoints with the fewest facets go first. Returns (stops, viewpoints removed)."""
+    n = len(stops)
+    if n < 3:
+        return stops, 0
+    vp_stops = [j for j, s in enumerate(stops) if s.vp is not None]
+    counts = np.zeros(n_facets, dtype=np.int64)
+    for j in vp_stops:
+        counts[seen_of(stops[j].vp)] += 1
+    prev = np.arange(n) - 1
+    nxt = np.arange(n) + 1
+    nxt[-1] = -1
+    removed = np.zeros(n, bool)
+    n_vp_removed = 0
+
+    def bypass_ok(j):
+        a, b = prev[j], nxt[j]
+        if a < 0 or b < 0:
+            return True
+        return bool(safety.segments_clear(stops[a].point[None], stops[b].point[None])[0])
+
+    def unlink(j):
+        a, b = prev[j], nxt[j]
+        if a >= 0:
+            nxt[a] = b
+        if b >= 0:
+            prev[b] = a
+        removed[j] = True
+
+    for j in sorted(vp_stops, key=lambda j: len(seen_of(stops[j].vp))):
+        seen = seen_of(stops[j].vp)
+        if (len(seen) == 0 or counts[seen].min() >= 2) and bypass_ok(j):
+            counts[seen] -= 1
+            unlink(j)
+            n_vp_removed += 1
+    for j in range(n):
+        if not removed[j] and stops[j].vp is None and bypass_ok(j):
+            unlink(j)
+    return [s for j, s in enumerate(stops) if not removed[j]], n_vp_removed

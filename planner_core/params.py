@@ -31,6 +31,7 @@ class PlanParams(BaseModel):
     max_triangles: int = Field(2_000_000, ge=1, le=20_000_000, description="Largest mesh accepted, triangles.")
     ground_z: float | None = Field(None, description="Ground height in the mesh frame, metres; default the mesh's lowest point. Nothing is flown below ground_z + safe_distance.")
     gap_fill_time_s: float = Field(10.0, ge=0, le=3600, description="Time budget for densifying and gap filling, seconds.")
+    detour_time_s: float = Field(15.0, ge=0, le=3600, description="Time budget for searching detours around the structure, seconds.")
 
     @model_validator(mode="after")
     def _check_ranges(self) -> "PlanParams":

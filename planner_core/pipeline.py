@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pydantic
 
-from .coverage import fill_gaps, redundant_order
+from .coverage import fill_gaps, prune_route
 from .errors import InputError, PlanningFailed
 from .load import LoadedMesh, load_mesh
 from .occupancy import auto_voxel_size, build_occupancy
@@ -24,8 +24,8 @@ from .visibility import VisibilityModel
 MAX_GRID_CELLS = 40_000_000   # occupancy voxels; past this the voxel_size is too small for the model
 
 # where each stage ends, as a fraction of the whole plan (for progress reports)
-STAGE_END = {"load": 0.05, "occupancy": 0.12, "skeleton": 0.18, "viewpoints": 0.25, "safety": 0.35,
-             "visibility": 0.55, "coverage": 0.8, "route": 0.95, "stats": 1.0}
+STAGE_END = {"load": 0.05, "occupancy": 0.12, "skeleton": 0.18, "viewpoints": 0.3, "visibility": 0.55,
+             "route": 0.95, "coverage": 0.8, "stats": 1.0}
 
 
 def parse_params(params) -> PlanParams:
@@ -68,12 +68,16 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     counters: dict[str, int] = {}
     clock = [time.perf_counter()]
 
-    def done(stage):
+    reported = [0.0]
+
+    def done(stage, fraction=None):
         now = time.perf_counter()
         timings[stage] = round(timings.get(stage, 0.0) + now - clock[0], 4)
         clock[0] = now
+        # the route is built in two parts around the coverage stage: progress never goes back
+        reported[0] = max(reported[0], STAGE_END[stage] if fraction is None else fraction)
         if progress is not None:
-            progress(stage, STAGE_END[stage])
+            progress(stage, reported[0])
 
     started = clock[0]
     # 1. load
@@ -89,14 +93,24 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
         raise InputError(f"voxel_size {voxel:g} m is too small for a {np.max(surface.extents):.1f} m model "
                          f"({cells:.3g} voxels): use at least {np.max(surface.extents) / 300:.3g} m",
                          code="invalid_params", details={"errors": [{"field": "voxel_size", "message": "too small"}]})
-    # facets resting on the ground (every vertex at ground level) cannot be seen from the air
-    ground_facets = V[F][:, :, 2].max(axis=1) <= ground_z + 1e-3 * float(np.max(surface.extents))
-    inspectable = ~ground_facets
     done("load")
 
     # 2. occupancy and skeleton
     caster = RayCaster(V, F)
     occ = build_occupancy(V, F, voxel, caster)
+    # facets the air cannot see: resting on the ground, or facing down below the lowest flyable
+    # altitude (a camera above sees only their back); outward normals come from the occupancy, so
+    # badly wound meshes are judged right
+    tri = V[F]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    centre = tri.mean(axis=1)
+    inward = occ.occupied(centre + normal * 1.5 * voxel) & ~occ.occupied(centre - normal * 1.5 * voxel)
+    normal[inward] *= -1
+    top = tri[:, :, 2].max(axis=1)
+    ground_facets = (top <= ground_z + 1e-3 * float(np.max(surface.extents))) | \
+                    ((top < ground_z + params.safe_distance) & (normal[:, 2] < -0.5))
+    inspectable = ~ground_facets
     done("occupancy")
     skeleton = extract_skeleton(occ, params.view_distance)
     done("skeleton")
@@ -150,7 +164,7 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     in_route = {s.vp for s in stops if s.vp is not None}
     pool.alive[:] = False
     pool.alive[list(in_route)] = True
-    done("route")
+    done("route", 0.65)
 
     # 6. coverage: gap filling up to the target, then pruning of redundant viewpoints
     covered = pool.covered(n_facets)
@@ -162,18 +176,40 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
             stops.insert(cheapest_insertion(stops, pool.vps.position[idx]), Stop(int(idx), pool.vps.position[idx]))
     if inspectable_share(covered) < params.coverage_target and time.perf_counter() >= deadline:
         warnings.append(f"gap filling stopped at its time budget ({params.gap_fill_time_s:g} s)")
-    alive_idx = [s.vp for s in stops if s.vp is not None]
-    removed = redundant_order([pool.seen[i] for i in alive_idx], n_facets)
-    removed_vp = {alive_idx[r] for r in removed}
-    stops = [s for s in stops if s.vp is None or s.vp not in removed_vp]
+    stops, n_pruned = prune_route(stops, lambda i: pool.seen[i], n_facets, safety)
     counters["gap_fill_viewpoints"] = len(gap_vps)
-    counters["pruned"] = len(removed_vp)
+    counters["pruned"] = n_pruned
     done("coverage")
 
-    # 7b. every segment certified, detours where needed
+    # 7b. every segment certified, detours where needed; viewpoints dropped as unreachable are
+    # replaced by gap filling once more
     bounds = surface.bounds
     detours = DetourPlanner(safety, bounds, margin=params.view_distance + 2 * params.safe_distance)
-    stops, dropped, n_detours = finalize(stops, safety, detours)
+    detours.deadline = time.perf_counter() + params.detour_time_s
+    dropped_all: list[int] = []
+    n_detours = 0
+    for attempt in range(2):
+        stops, dropped, nd = finalize(stops, safety, detours)
+        dropped_all += dropped
+        n_detours += nd
+        if not dropped or attempt == 1:
+            break
+        covered = np.zeros(n_facets, bool)
+        for s_ in stops:
+            if s_.vp is not None:
+                covered[pool.seen[s_.vp]] = True
+        if inspectable_share(covered) >= params.coverage_target:
+            break
+        deadline = time.perf_counter() + params.gap_fill_time_s / 2.0
+        gap_vps, gap_seen, _ = fill_gaps(covered, inspectable, params.coverage_target, vis, safety,
+                                         params.view_distance, deadline, seed=1)
+        for idx in pool.add(gap_vps, gap_seen):
+            stops.insert(cheapest_insertion(stops, pool.vps.position[idx]), Stop(int(idx), pool.vps.position[idx]))
+        counters["gap_fill_viewpoints"] += len(gap_vps)
+    dropped = dropped_all
+    if detours.budget_exhausted:
+        warnings.append(f"detour search stopped at its time budget ({params.detour_time_s:g} s): "
+                        "viewpoints it could not reach in time were dropped")
     if dropped:
         warnings.append(f"{len(dropped)} viewpoints could not be reached safely and were dropped")
     counters["detours"] = n_detours
@@ -196,15 +232,16 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     areas = surface.area_faces
     path = np.array([s.point for s in stops])
     route = Route(path=path, path_viewpoints=[None if s.vp is None else remap[s.vp] for s in stops], dropped=dropped)
-    min_clear = safety.min_clearance(path, spacing=min(params.safe_distance / 4.0, voxel))
+    min_clear = safety.min_clearance(path)
     coverage = float(covered.mean())
     coverage_insp = inspectable_share(covered)
     if coverage_insp < params.coverage_target:
         warnings.append(f"coverage of inspectable facets {coverage_insp:.4f} is below the target {params.coverage_target:g}: "
                         f"{int((~covered & inspectable).sum())} facets are not seen from any safe viewpoint")
     if ground_facets.any():
-        warnings.append(f"{int(ground_facets.sum())} facets rest on the ground (z = {ground_z:g} m) and cannot be "
-                        "seen from the air; coverage_inspectable leaves them out")
+        warnings.append(f"{int(ground_facets.sum())} facets rest on the ground (z = {ground_z:g} m) or face it below "
+                        f"the lowest flyable altitude ({ground_z + params.safe_distance:g} m): they cannot be seen "
+                        "from the air, and coverage_inspectable leaves them out")
     total_area = float(areas.sum())
     stats = {
         "coverage": coverage,

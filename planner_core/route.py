@@ -12,6 +12,8 @@ viewpoint that cannot be reached safely is dropped and reported.
 from __future__ import annotations
 
 import heapq
+import math
+import time
 import itertools
 from dataclasses import dataclass
 
@@ -43,7 +45,8 @@ def _curve_spirals(vps: Viewpoints, alive: np.ndarray, c: int) -> tuple[list[int
 
 
 class RouteBuilder:
-    def __init__(self, skeleton: Skeleton, safety: SafetyModel, view_distance: float, regenerate=None):
+    def __init__(self, skeleton: Skeleton, safety: SafetyModel, view_distance: float, regenerate=None,
+                 retry_budget_s: float = 2.0):
         """`regenerate(curve, start_offset_deg) -> bool` replaces curve's viewpoints in the pool
         (the pipeline owns the pool) and returns whether any remain."""
         self.sk = skeleton
@@ -51,6 +54,10 @@ class RouteBuilder:
         self.view_distance = view_distance
         self.regenerate = regenerate
         self.retries: dict[int, float] = {}
+        # the paper retries until the entry is safe; here a time budget bounds it on skeletons with
+        # many branches, and the detour stage connects whatever is left
+        self.retry_deadline = None
+        self.retry_budget_s = retry_budget_s
 
     def children(self, node: int) -> list[int]:
         return [int(c) for c in np.nonzero(self.sk.curve_nodes[:, 0] == node)[0]]
@@ -143,6 +150,10 @@ class RouteBuilder:
                 out, back, entry = a, b, first_a
             if self.regenerate is None or self.safety.segments_clear(here[None], entry[None])[0]:
                 return out, back
+            if self.retry_deadline is None:
+                self.retry_deadline = time.perf_counter() + self.retry_budget_s
+            if time.perf_counter() > self.retry_deadline:
+                return out, back
             self.retries[c] = (attempt + 1) * RETRY_STEP_DEG
             if not self.regenerate(c, self.retries[c]):
                 return [], []
@@ -169,6 +180,10 @@ class DetourPlanner:
         self.cells = cells_long_side
         self.free = None
         self.calls = 0
+        self._offsets = None
+        # bounded planning time: past the budget, unreachable viewpoints are dropped, not searched
+        self.deadline = None
+        self.budget_exhausted = False
 
     def _build(self):
         """Free cells from a distance transform of the occupancy pooled to the cell size: the shell
@@ -188,13 +203,23 @@ class DetourPlanner:
         inside = np.all((cell >= 0) & (cell < shape), axis=1)
         solid = np.zeros(shape, bool)
         solid[tuple(cell[inside].T)] = True
-        below = int(np.floor((self.safety.min_z - lo[2]) / h))
         dist = ndimage.distance_transform_edt(~solid, sampling=h) if solid.any() else np.full(shape, np.inf)
-        slack = h * np.sqrt(3) / 2.0 + occ.voxel * np.sqrt(3)
-        free = dist >= self.safety.safe_distance + slack + h * np.sqrt(3) / 2.0
+        need = self.safety.safe_distance + h * np.sqrt(3) / 2.0  # any point of a step to a neighbour is safe
+        slack = h * np.sqrt(3) / 2.0 + occ.voxel * np.sqrt(3)   # cell and voxel extents
         zc = lo[2] + np.arange(shape[2]) * h
-        free &= (zc >= self.safety.min_z)[None, None, :]
+        above = np.broadcast_to((zc >= self.safety.min_z)[None, None, :], shape)
+        free = (dist >= need + slack) & above
+        # the band near the structure, where the bound is too loose, gets exact distances
+        band = (dist < need + slack) & ~solid & above
+        if band.any():
+            idx = np.argwhere(band)
+            centres_b = lo + idx * h
+            ok = ~occ.occupied(centres_b)
+            ok[ok] = self.safety.distance(centres_b[ok], need + 1e-9) >= need
+            free[tuple(idx[ok].T)] = True
         self.free = free
+        # connected free space: a search between different components fails at once
+        self.component, _ = ndimage.label(free, structure=np.ones((3, 3, 3), bool))
 
     def _cell(self, p):
         return tuple(np.clip(np.round((p - self.lo) / self.h).astype(int), 0, self.shape - 1))
@@ -205,7 +230,7 @@ class DetourPlanner:
     def _anchor(self, p):
         """A free cell reachable from p by a certified straight segment."""
         c = np.array(self._cell(p))
-        r = 3
+        r = 4
         lo = np.maximum(c - r, 0)
         hi = np.minimum(c + r + 1, self.shape)
         box = np.indices(hi - lo).reshape(3, -1).T + lo
@@ -220,53 +245,88 @@ class DetourPlanner:
                 return tuple(box[j])
         return None
 
-    def find(self, a: np.ndarray, b: np.ndarray, max_expansions: int = 300_000) -> np.ndarray | None:
+    def _via(self, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+        """One intermediate waypoint around the structure: the midpoint pushed out horizontally away
+        from the structure's vertical axis, or lifted over the top. Cheap, and enough for most chords."""
+        centre = (self.bounds[0] + self.bounds[1]) / 2.0
+        mid = (a + b) / 2.0
+        out = mid - centre
+        out[2] = 0.0
+        n = np.linalg.norm(out)
+        out = out / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
+        radius = float(np.linalg.norm(self.bounds[1, :2] - self.bounds[0, :2])) / 2.0
+        cands = [mid + out * k * self.margin / 2.0 for k in (1, 2, 3)]
+        top = self.bounds[1, 2] + self.safety.safe_distance * 2.0
+        cands += [np.array([mid[0], mid[1], top]), centre + out * (radius + self.margin)]
+        cands = np.array(cands)
+        ok = self.safety.points_ok(cands)
+        for m in cands[ok]:
+            if self.safety.segments_clear(np.array([a, m]), np.array([m, b])).all():
+                return m[None]
+        return None
+
+    def find(self, a: np.ndarray, b: np.ndarray, max_expansions: int = 60_000) -> np.ndarray | None:
         """Intermediate waypoints (k, 3) of a safe polyline a -> ... -> b, or None."""
         self.calls += 1
+        if self.deadline is not None and time.perf_counter() > self.deadline:
+            self.budget_exhausted = True
+            return None
+        via = self._via(a, b)
+        if via is not None:
+            return via
         if self.free is None:
             self._build()
         s, g = self._anchor(a), self._anchor(b)
-        if s is None or g is None:
+        if s is None or g is None or self.component[s] != self.component[g]:
             return None
-        free = self.free
-        offsets = [o for o in itertools.product((-1, 0, 1), repeat=3) if o != (0, 0, 0)]
-        steps = [(o, float(np.sqrt(sum(x * x for x in o)))) for o in offsets]
-        gx = np.array(g)
-        openq = [(0.0, 0.0, s)]
-        came = {s: None}
-        cost = {s: 0.0}
-        found = False
+        cells = self._astar(s, g, max_expansions)
+        if cells is None:
+            return None
+        poly = np.vstack([a, self.lo + np.array(cells, dtype=np.float64) * self.h, b])
+        return self._shortcut(poly)
+
+    def _astar(self, s, g, max_expansions):
+        """Weighted A* (w = 1.5: a little longer than optimal, far fewer expansions; the string
+        pulling straightens the result) over flat arrays of the grid."""
+        nx, ny, nz = (int(x) for x in self.shape)
+        free = self.free.ravel()
+        if self._offsets is None:
+            offs = [(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1) if (dx, dy, dz) != (0, 0, 0)]
+            self._offsets = [(dx, dy, dz, (dx * ny + dy) * nz + dz, math.sqrt(dx * dx + dy * dy + dz * dz)) for dx, dy, dz in offs]
+        cost = np.full(nx * ny * nz, np.inf)
+        came = np.full(nx * ny * nz, -1, dtype=np.int64)
+        start = (s[0] * ny + s[1]) * nz + s[2]
+        goal = (g[0] * ny + g[1]) * nz + g[2]
+        gx, gy, gz = g
+        cost[start] = 0.0
+        heap = [(0.0, 0.0, start, s[0], s[1], s[2])]
         expansions = 0
-        while openq and expansions < max_expansions:
-            _, gc, cur = heapq.heappop(openq)
-            if cur == g:
-                found = True
-                break
-            if gc > cost.get(cur, np.inf):
+        w = 1.5
+        while heap and expansions < max_expansions:
+            _, c, cur, x, y, z = heapq.heappop(heap)
+            if cur == goal:
+                out = []
+                while cur != -1:
+                    out.append((cur // (ny * nz), (cur // nz) % ny, cur % nz))
+                    cur = came[cur]
+                return out[::-1]
+            if c > cost[cur]:
                 continue
             expansions += 1
-            for o, w in steps:
-                nb = (cur[0] + o[0], cur[1] + o[1], cur[2] + o[2])
-                if not (0 <= nb[0] < self.shape[0] and 0 <= nb[1] < self.shape[1] and 0 <= nb[2] < self.shape[2]):
+            for dx, dy, dz, d_idx, step in self._offsets:
+                xx, yy, zz = x + dx, y + dy, z + dz
+                if xx < 0 or yy < 0 or zz < 0 or xx >= nx or yy >= ny or zz >= nz:
                     continue
+                nb = cur + d_idx
                 if not free[nb]:
                     continue
-                nc = gc + w
-                if nc < cost.get(nb, np.inf):
+                nc = c + step
+                if nc < cost[nb]:
                     cost[nb] = nc
                     came[nb] = cur
-                    hdist = float(np.linalg.norm(np.array(nb) - gx))
-                    heapq.heappush(openq, (nc + hdist, nc, nb))
-        if not found:
-            return None
-        cells = []
-        cur = g
-        while cur is not None:
-            cells.append(cur)
-            cur = came[cur]
-        cells.reverse()
-        poly = np.vstack([a, np.array([self._centre(c) for c in cells]), b])
-        return self._shortcut(poly)
+                    hh = math.sqrt((xx - gx) ** 2 + (yy - gy) ** 2 + (zz - gz) ** 2)
+                    heapq.heappush(heap, (nc + w * hh, nc, nb, xx, yy, zz))
+        return None
 
     def _shortcut(self, poly: np.ndarray) -> np.ndarray | None:
         """Greedy string pulling: from each kept point jump to the farthest point with a certified segment."""

@@ -151,13 +151,29 @@ class SafetyModel:
             ok[sl] = ~occ.any(axis=1)
         return ok
 
-    def min_clearance(self, path: np.ndarray, spacing: float) -> float:
-        """Least distance from the structure of points every `spacing` metres along the path."""
+    def min_clearance(self, path: np.ndarray, tol: float | None = None) -> float:
+        """Least distance of the flown polyline from the structure, within `tol`: branch and bound
+        on the 1-Lipschitz bound (pieces whose lower bound cannot beat the best found are dropped).
+        Values past 10 x safe_distance are reported as that cap."""
+        path = np.asarray(path, dtype=np.float64)
+        cap = 10.0 * self.safe_distance
+        tol = 1e-3 * self.safe_distance if tol is None else tol
         if len(path) == 0:
             return float("nan")
-        pts = [path[:1]]
-        for p, q in zip(path[:-1], path[1:]):
-            n = max(1, int(np.ceil(np.linalg.norm(q - p) / spacing)))
-            pts.append(p + (q - p) * (np.arange(1, n + 1) / n)[:, None])
-        pts = np.vstack(pts)
-        return float(self.distance(pts, 10.0 * self.safe_distance).min())
+        if len(path) == 1:
+            return float(self.distance(path, cap)[0])
+        pa, pb = path[:-1], path[1:]
+        da, db = self.distance(pa, cap), self.distance(pb, cap)
+        best = float(min(da.min(), db.min()))
+        for _ in range(60):
+            h = np.linalg.norm(pb - pa, axis=1)
+            live = (da + db - h) / 2.0 < best - tol
+            if not live.any():
+                break
+            pa, pb, da, db = pa[live], pb[live], da[live], db[live]
+            mid = (pa + pb) / 2.0
+            dm = self.distance(mid, cap)
+            best = min(best, float(dm.min()))
+            pa, pb = np.vstack([pa, mid]), np.vstack([mid, pb])
+            da, db = np.concatenate([da, dm]), np.concatenate([dm, db])
+        return best

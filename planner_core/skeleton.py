@@ -52,7 +52,9 @@ def extract_skeleton(occ: Occupancy, view_distance: float, solid: np.ndarray | N
             continue
         pts = occ.origin + np.asarray(sk.vertices, dtype=np.float64) + v / 2.0
         c, r = _split_curves(pts, np.asarray(sk.edges), np.asarray(sk.radius, dtype=np.float64), v)
-        c, r = _prune(c, r, v, max(2.0 * v, view_distance / 6.0))
+        # spurs shorter than d_view/3 are seen from the parent curve's spiral (a camera at d_view
+        # with a 120-degree cone spans well beyond them): pruned
+        c, r = _prune(c, r, v, max(2.0 * v, view_distance / 3.0))
         curves += c
         radii += r
     if not curves:

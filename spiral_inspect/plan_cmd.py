@@ -1,0 +1,102 @@
+"""`spiral-inspect plan MESH -o DIR`: plan on the command line.
+
+Exit codes: 0 success, 2 bad input (mesh or parameters), 3 planning failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from planner_core.params import PlanParams, cli_flag
+
+EXIT_BAD_INPUT = 2
+EXIT_PLANNING_FAILED = 3
+_SKIP = {"max_triangles", "gap_fill_time_s", "ground_z"}  # kept for the API; still settable below
+
+
+def _flag_type(annotation) -> type:
+    text = str(annotation)
+    if "int" in text and "float" not in text:
+        return int
+    if "float" in text:
+        return float
+    return str
+
+
+def register(sub) -> None:
+    p = sub.add_parser("plan", help="plan an inspection flight around a mesh",
+                       description="Plan a skeleton-guided spiral inspection flight; writes DIR/plan.json.")
+    p.add_argument("mesh", help="mesh file: STL, OBJ, PLY, OFF, GLB or glTF")
+    p.add_argument("-o", "--out", required=True, help="output folder (created)")
+    for name, field in PlanParams.model_fields.items():
+        kwargs = {"dest": name, "default": None, "help": (field.description or "")}
+        choices = getattr(field.annotation, "__args__", None)
+        if choices and all(isinstance(c, str) for c in choices):
+            kwargs["choices"] = list(choices)
+        else:
+            kwargs["type"] = _flag_type(field.annotation)
+        p.add_argument(cli_flag(name), **kwargs)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+class _Progress:
+    """A tqdm bar on stderr, shown only once a run has lasted a second."""
+
+    def __init__(self, quiet: bool):
+        self.quiet = quiet
+        self.bar = None
+        self.start = time.perf_counter()
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        if self.quiet:
+            return
+        if self.bar is None:
+            if time.perf_counter() - self.start < 1.0:
+                return
+            from tqdm import tqdm
+            self.bar = tqdm(total=100, file=sys.stderr, unit="%", bar_format="{desc:<12} {bar} {percentage:3.0f}% {elapsed}")
+        self.bar.set_description_str(stage)
+        self.bar.n = int(round(100 * fraction))
+        self.bar.refresh()
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run(args) -> int:
+    import planner_core
+    from planner_core.errors import InputError, PlannerError
+
+    params = {name: getattr(args, name) for name in PlanParams.model_fields if getattr(args, name) is not None}
+    progress = _Progress(args.quiet)
+    try:
+        plan = planner_core.plan(args.mesh, params, progress=progress)
+    except FileNotFoundError:
+        progress.close()
+        print(f"error: no such mesh file: {args.mesh}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except InputError as exc:
+        progress.close()
+        print(f"error [{exc.code}]: {exc.message}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except PlannerError as exc:
+        progress.close()
+        print(f"planning failed [{exc.code}]: {exc.message}", file=sys.stderr)
+        return EXIT_PLANNING_FAILED
+    progress.close()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "plan.json").write_text(json.dumps(plan.to_json(), indent=1))
+    s = plan.stats
+    print(f"{out / 'plan.json'}: {s['viewpoints']} viewpoints, coverage {s['coverage']:.2%} of facets "
+          f"({s['coverage_inspectable']:.2%} inspectable, {s['coverage_area']:.2%} of area), "
+          f"path {s['path_length']:.1f} m, min clearance {s['min_clearance']:.2f} m, {s['timings']['total']:.2f} s")
+    for w in s["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    return 0

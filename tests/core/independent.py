@@ -1,0 +1,94 @@
+"""Independent checks of a plan document: none of this reuses the planner's own safety or visibility
+code. Clearance comes from python-fcl; visibility from trimesh's ray queries with its own cone test."""
+
+from __future__ import annotations
+
+import fcl
+import numpy as np
+import trimesh
+
+
+class FclClearance:
+    def __init__(self, mesh: trimesh.Trimesh):
+        bvh = fcl.BVHModel()
+        bvh.beginModel(len(mesh.vertices), len(mesh.faces))
+        bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int32))
+        bvh.endModel()
+        self.obj = fcl.CollisionObject(bvh, fcl.Transform())
+        self.request = fcl.DistanceRequest()
+
+    def point_distance(self, p) -> float:
+        sphere = fcl.CollisionObject(fcl.Sphere(1e-6), fcl.Transform(np.asarray(p, dtype=np.float64)))
+        result = fcl.DistanceResult()
+        return float(fcl.distance(sphere, self.obj, self.request, result)) + 1e-6
+
+    def path_min_distance(self, path: np.ndarray, spacing: float) -> float:
+        best = np.inf
+        for a, b in zip(path[:-1], path[1:]):
+            n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
+            for t in np.linspace(0.0, 1.0, n + 1):
+                best = min(best, self.point_distance(a + (b - a) * t))
+        return best
+
+    def segment_collides(self, a, b, radius: float) -> bool:
+        """A capsule of `radius` around the segment touches the structure."""
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        length = float(np.linalg.norm(b - a))
+        if length < 1e-9:
+            return self.point_distance(a) < radius
+        z = (b - a) / length
+        # rotation taking the capsule's local z axis to the segment direction
+        rot = trimesh.geometry.align_vectors([0, 0, 1], z)[:3, :3]
+        capsule = fcl.CollisionObject(fcl.Capsule(radius, length), fcl.Transform(rot, (a + b) / 2.0))
+        result = fcl.CollisionResult()
+        return bool(fcl.collide(capsule, self.obj, fcl.CollisionRequest(), result))
+
+
+def recount_visible(mesh: trimesh.Trimesh, positions, directions, fov_deg: float, max_range: float,
+                    engine: str = "embree") -> np.ndarray:
+    """Facets seen from the viewpoints: all three vertices in the cone and range, and the first hit
+    of a ray from the viewpoint toward each vertex is not nearer than the vertex."""
+    if engine == "embree":
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+    else:
+        from trimesh.ray.ray_triangle import RayMeshIntersector
+    caster = RayMeshIntersector(mesh)
+    verts = np.asarray(mesh.vertices)
+    cos_half = np.cos(np.radians(fov_deg / 2.0))
+    tol = 1e-4 * float(mesh.scale)
+    covered = np.zeros(len(mesh.faces), bool)
+    for p, d in zip(positions, directions):
+        p, d = np.asarray(p, float), np.asarray(d, float) / np.linalg.norm(d)
+        rel = verts - p
+        dist = np.linalg.norm(rel, axis=1)
+        cone = (dist <= max_range) & (rel @ d >= cos_half * dist)
+        idx = np.nonzero(cone)[0]
+        seen = np.zeros(len(verts), bool)
+        if len(idx):
+            dirs = rel[idx] / dist[idx, None]
+            loc, ray_i, _ = caster.intersects_location(np.repeat(p[None], len(idx), 0), dirs, multiple_hits=False)
+            first = np.full(len(idx), np.inf)
+            if len(ray_i):
+                np.minimum.at(first, ray_i, np.linalg.norm(loc - p, axis=1))
+            seen[idx] = first >= dist[idx] - tol
+        covered |= seen[mesh.faces].all(axis=1)
+    return covered
+
+
+def check_plan_document(doc: dict, mesh: trimesh.Trimesh) -> dict:
+    """Structural checks every plan must pass; returns recomputed figures."""
+    path = np.asarray(doc["path"], float)
+    assert doc["schema"] == "spiral-inspect/plan@1" and doc["units"] == "m"
+    assert len(doc["path_viewpoints"]) == len(path)
+    vps = doc["viewpoints"]
+    assert [v["index"] for v in vps] == list(range(len(vps)))
+    refs = [v for v in doc["path_viewpoints"] if v is not None]
+    assert sorted(refs) == list(range(len(vps))), "every viewpoint is flown exactly once"
+    for j, v in enumerate(doc["path_viewpoints"]):
+        if v is not None:
+            assert np.allclose(path[j], vps[v]["position"], atol=1e-5)
+    length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+    assert abs(length - doc["stats"]["path_length"]) <= 1e-3 * max(1.0, length)
+    for v in vps:
+        assert abs(np.linalg.norm(v["direction"]) - 1.0) < 1e-5
+    return {"path": path, "length": length}

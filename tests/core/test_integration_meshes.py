@@ -1,0 +1,95 @@
+"""Every real mesh in ../shared/meshes and every synthetic structure is planned; each plan is checked
+by code that is not the planner's: python-fcl clearance, a trimesh-ray recount of visible facets,
+the path length summed again, altitudes against the ground."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+import planner_core
+from planner_core import synthetic
+from tests.conftest import DIMENSIONLESS, MESHES, shared_meshes
+from tests.core.independent import FclClearance, check_plan_document, recount_visible
+
+SHARED_NAMES = [p.name for p in shared_meshes()] or ["<missing shared meshes>"]
+SYNTHETIC = {
+    "tower": synthetic.tower,
+    "tower_two_arms": synthetic.tower_two_arms,
+    "y_shape": synthetic.y_shape,
+    "wind_turbine": synthetic.wind_turbine,
+    "box_building": synthetic.box_building,
+}
+
+
+def _loaded_as_planner_sees(source, scale: float) -> trimesh.Trimesh:
+    mesh = trimesh.load(source, process=False) if not isinstance(source, trimesh.Trimesh) else source.copy()
+    mesh = trimesh.Trimesh(np.asarray(mesh.vertices) * scale, mesh.faces, process=False)
+    mesh.merge_vertices()
+    return mesh
+
+
+def _check(source, scale: float, watertight: bool):
+    params = {"scale": scale} if scale != 1.0 else {}
+    plan = planner_core.plan(source, params)
+    doc = plan.to_json()
+    mesh = _loaded_as_planner_sees(source, scale)
+    assert doc["mesh"]["triangles"] == len(mesh.faces)
+    figures = check_plan_document(doc, mesh)
+    path = figures["path"]
+    safe = doc["params"]["safe_distance"]
+    stats = doc["stats"]
+
+    # altitude: nothing below the ground plus the safe distance
+    ground = doc["params"]["ground_z"]
+    assert ground == pytest.approx(mesh.bounds[0][2])
+    assert path[:, 2].min() >= ground + safe - 1e-6
+
+    # clearance, by fcl: dense samples, and a capsule just inside the safe distance around each segment
+    fcl_check = FclClearance(mesh)
+    spacing = safe / 10.0
+    d_min = fcl_check.path_min_distance(path, spacing)
+    assert d_min >= safe - spacing / 2.0 - 1e-3, f"path comes within {d_min:.3f} m of the structure"
+    for a, b in zip(path[:-1], path[1:]):
+        assert not fcl_check.segment_collides(a, b, safe * 0.995), f"segment {a} -> {b} is too close"
+    assert stats["min_clearance"] >= safe - 1e-3
+
+    # coverage, recounted from the output viewpoints
+    pos = [v["position"] for v in doc["viewpoints"]]
+    dirs = [v["direction"] for v in doc["viewpoints"]]
+    covered = recount_visible(mesh, pos, dirs, doc["params"]["fov_deg"], doc["params"]["max_range"])
+    n = len(mesh.faces)
+    assert abs(int(covered.sum()) - stats["covered_facets"]) <= max(3, 0.005 * n), \
+        f"recount {covered.sum()} vs reported {stats['covered_facets']}"
+    assert stats["coverage"] == pytest.approx(stats["covered_facets"] / n)
+    area = mesh.area_faces
+    assert stats["coverage_area"] == pytest.approx(area[covered].sum() / area.sum(), abs=0.01)
+    if watertight:
+        assert stats["coverage_inspectable"] >= doc["params"]["coverage_target"]
+    return doc
+
+
+@pytest.mark.parametrize("name", SHARED_NAMES)
+def test_shared_mesh(name, meshes_dir):
+    path = MESHES / name
+    doc = _check(path, DIMENSIONLESS.get(name, 1.0), watertight=trimesh.load(path).is_watertight)
+    assert doc["stats"]["viewpoints"] > 0
+
+
+@pytest.mark.parametrize("name", list(SYNTHETIC))
+def test_synthetic_structure(name):
+    doc = _check(SYNTHETIC[name](), 1.0, watertight=True)
+    assert doc["stats"]["coverage_inspectable"] >= 0.95
+
+
+def test_recount_engines_agree_on_big_ben(meshes_dir):
+    """The recount itself checked once with trimesh's pure-numpy ray engine (no Embree at all)."""
+    mesh = _loaded_as_planner_sees(MESHES / "eth_bigben.stl", 1.0)
+    doc = planner_core.plan(MESHES / "eth_bigben.stl").to_json()
+    pos = [v["position"] for v in doc["viewpoints"]]
+    dirs = [v["direction"] for v in doc["viewpoints"]]
+    a = recount_visible(mesh, pos, dirs, 120.0, 30.0, engine="embree")
+    b = recount_visible(mesh, pos, dirs, 120.0, 30.0, engine="numpy")
+    assert abs(int(a.sum()) - int(b.sum())) <= 3
+    assert abs(int(b.sum()) - doc["stats"]["covered_facets"]) <= 3
