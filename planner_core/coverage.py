@@ -8,6 +8,7 @@ Pruning then drops viewpoints every one of whose facets another kept viewpoint a
 
 from __future__ import annotations
 
+import heapq
 import time
 
 import numpy as np
@@ -97,42 +98,59 @@ def fill_gaps(covered: np.ndarray, eligible: np.ndarray, target: float, vis: Vis
 def prune_route(stops: list, seen_of, n_facets: int, safety: SafetyModel) -> tuple[list, int]:
     """Drop route stops that add nothing: a viewpoint every one of whose facets another kept
     viewpoint also sees, or a bare connection point, but only where the straight bypass from its
-    predecessor to its successor is certified safe (pruning never creates a detour).
-    Viewpoints with the fewest facets go first. Returns (stops, viewpoints removed)."""
+    predecessor to its successor is certified safe (pruning never creates a detour). The stop
+    whose removal shortens the path most goes first (a lazy max-heap of savings).
+    Returns (stops, viewpoints removed)."""
     n = len(stops)
     if n < 3:
         return stops, 0
-    vp_stops = [j for j, s in enumerate(stops) if s.vp is not None]
+    pts = np.array([s.point for s in stops])
     counts = np.zeros(n_facets, dtype=np.int64)
-    for j in vp_stops:
-        counts[seen_of(stops[j].vp)] += 1
+    for st in stops:
+        if st.vp is not None:
+            counts[seen_of(st.vp)] += 1
     prev = np.arange(n) - 1
     nxt = np.arange(n) + 1
     nxt[-1] = -1
     removed = np.zeros(n, bool)
+    version = np.zeros(n, dtype=np.int64)
     n_vp_removed = 0
 
-    def bypass_ok(j):
+    def saving(j):
         a, b = prev[j], nxt[j]
-        if a < 0 or b < 0:
-            return True
-        return bool(safety.segments_clear(stops[a].point[None], stops[b].point[None])[0])
+        if a < 0 and b < 0:
+            return 0.0
+        if a < 0:
+            return float(np.linalg.norm(pts[b] - pts[j]))
+        if b < 0:
+            return float(np.linalg.norm(pts[j] - pts[a]))
+        return float(np.linalg.norm(pts[j] - pts[a]) + np.linalg.norm(pts[b] - pts[j]) - np.linalg.norm(pts[b] - pts[a]))
 
-    def unlink(j):
+    def redundant(j):
+        if stops[j].vp is None:
+            return True
+        seen = seen_of(stops[j].vp)
+        return len(seen) == 0 or counts[seen].min() >= 2
+
+    heap = [(-saving(j), 0, j) for j in range(n)]
+    heapq.heapify(heap)
+    while heap:
+        _, ver, j = heapq.heappop(heap)
+        if removed[j] or ver != version[j] or not redundant(j):
+            continue
         a, b = prev[j], nxt[j]
+        if a >= 0 and b >= 0 and not safety.segments_clear(pts[a][None], pts[b][None])[0]:
+            continue
+        if stops[j].vp is not None:
+            counts[seen_of(stops[j].vp)] -= 1
+            n_vp_removed += 1
+        removed[j] = True
         if a >= 0:
             nxt[a] = b
         if b >= 0:
             prev[b] = a
-        removed[j] = True
-
-    for j in sorted(vp_stops, key=lambda j: len(seen_of(stops[j].vp))):
-        seen = seen_of(stops[j].vp)
-        if (len(seen) == 0 or counts[seen].min() >= 2) and bypass_ok(j):
-            counts[seen] -= 1
-            unlink(j)
-            n_vp_removed += 1
-    for j in range(n):
-        if not removed[j] and stops[j].vp is None and bypass_ok(j):
-            unlink(j)
+        for k in (a, b):  # their savings changed
+            if k >= 0:
+                version[k] += 1
+                heapq.heappush(heap, (-saving(k), int(version[k]), k))
     return [s for j, s in enumerate(stops) if not removed[j]], n_vp_removed

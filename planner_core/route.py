@@ -179,47 +179,35 @@ class DetourPlanner:
         self.margin = margin
         self.cells = cells_long_side
         self.free = None
+        self.refined = False
         self.calls = 0
         self._offsets = None
         # bounded planning time: past the budget, unreachable viewpoints are dropped, not searched
         self.deadline = None
         self.budget_exhausted = False
 
-    def _build(self):
-        """Free cells from a distance transform of the occupancy pooled to the cell size: the shell
-        voxels hold every surface point, so the distance to the nearest solid cell, less the cells'
-        half diagonals, bounds the clearance from below. Final segments are certified exactly."""
-        occ = self.safety.occupancy
+    def _build(self, exact_band: bool = False):
+        """Free cells: the safety model's certified clearance bound at every cell centre is at least
+        the safe distance plus half a cell diagonal (so every step to a neighbour is safe)."""
         lo = self.bounds[0] - self.margin
         hi = self.bounds[1] + self.margin
         lo[2] = max(lo[2], self.safety.min_z)
-        h = max(occ.voxel, float(np.max(hi - lo)) / self.cells)
+        h = max(self.safety.occupancy.voxel, float(np.max(hi - lo)) / self.cells)
         shape = np.maximum(2, np.ceil((hi - lo) / h).astype(int) + 1)
         self.lo, self.h, self.shape = lo, h, shape
-        # solid cells: any solid voxel whose centre falls within the cell
-        solid_idx = np.argwhere(occ.solid)
-        centres = occ.centers(solid_idx)
-        cell = np.round((centres - lo) / h).astype(int)
-        inside = np.all((cell >= 0) & (cell < shape), axis=1)
-        solid = np.zeros(shape, bool)
-        solid[tuple(cell[inside].T)] = True
-        dist = ndimage.distance_transform_edt(~solid, sampling=h) if solid.any() else np.full(shape, np.inf)
-        need = self.safety.safe_distance + h * np.sqrt(3) / 2.0  # any point of a step to a neighbour is safe
-        slack = h * np.sqrt(3) / 2.0 + occ.voxel * np.sqrt(3)   # cell and voxel extents
-        zc = lo[2] + np.arange(shape[2]) * h
-        above = np.broadcast_to((zc >= self.safety.min_z)[None, None, :], shape)
-        free = (dist >= need + slack) & above
-        # the band near the structure, where the bound is too loose, gets exact distances
-        band = (dist < need + slack) & ~solid & above
-        if band.any():
-            idx = np.argwhere(band)
-            centres_b = lo + idx * h
-            ok = ~occ.occupied(centres_b)
-            ok[ok] = self.safety.distance(centres_b[ok], need + 1e-9) >= need
-            free[tuple(idx[ok].T)] = True
-        self.free = free
+        centres = lo + np.indices(shape).reshape(3, -1).T * h
+        need = self.safety.safe_distance + h * np.sqrt(3) / 2.0
+        lb = self.safety.lower_bound(centres)
+        flyable = (centres[:, 2] >= self.safety.min_z) & ~self.safety.occupancy.occupied(centres)
+        free = (lb >= need) & flyable
+        # near the structure the bound is loose by up to a voxel diagonal: measure those cells exactly
+        band = np.nonzero(~free & flyable)[0]
+        self.refined = exact_band
+        if exact_band and len(band):
+            free[band] = self.safety.distance(centres[band], need + 1e-9) >= need
+        self.free = free.reshape(shape)
         # connected free space: a search between different components fails at once
-        self.component, _ = ndimage.label(free, structure=np.ones((3, 3, 3), bool))
+        self.component, _ = ndimage.label(self.free, structure=np.ones((3, 3, 3), bool))
 
     def _cell(self, p):
         return tuple(np.clip(np.round((p - self.lo) / self.h).astype(int), 0, self.shape - 1))
@@ -276,14 +264,21 @@ class DetourPlanner:
             return via
         if self.free is None:
             self._build()
-        s, g = self._anchor(a), self._anchor(b)
-        if s is None or g is None or self.component[s] != self.component[g]:
-            return None
-        cells = self._astar(s, g, max_expansions)
+        cells = self._search(a, b, max_expansions)
+        if cells is None and not self.refined:
+            # the conservative grid closes narrow passages: measure the band near the structure once
+            self._build(exact_band=True)
+            cells = self._search(a, b, max_expansions)
         if cells is None:
             return None
         poly = np.vstack([a, self.lo + np.array(cells, dtype=np.float64) * self.h, b])
         return self._shortcut(poly)
+
+    def _search(self, a, b, max_expansions):
+        s, g = self._anchor(a), self._anchor(b)
+        if s is None or g is None or self.component[s] != self.component[g]:
+            return None
+        return self._astar(s, g, max_expansions)
 
     def _astar(self, s, g, max_expansions):
         """Weighted A* (w = 1.5: a little longer than optimal, far fewer expansions; the string

@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 import trimesh
+from scipy import ndimage
 from scipy.spatial import cKDTree
+
+from .occupancy import PAD_VOXELS
 
 from .types import Occupancy, Viewpoints
 
@@ -28,40 +31,61 @@ class SafetyModel:
         centres = self.triangles.mean(axis=1)
         self.tri_radius = float(np.max(np.linalg.norm(self.triangles - centres[:, None], axis=2)))
         self.tree = cKDTree(centres)
-        self.queries = 0  # distance evaluations, for the benchmark
+        self.queries = 0  # exact distance evaluations, for the benchmark
+        # voxel distance transform: the surface lies in the solid voxels, so a point's clearance is
+        # at least the distance from its voxel centre to the nearest solid voxel centre less v*sqrt(3)
+        self.edt = ndimage.distance_transform_edt(~occupancy.solid, sampling=occupancy.voxel).astype(np.float32)
+        self._pad_bound = (PAD_VOXELS - 1) * occupancy.voxel
+
+    def lower_bound(self, points: np.ndarray) -> np.ndarray:
+        """A certified lower bound of the clearance, from the voxel distance transform (outside the
+        grid: the distance to the grid box plus the empty padding inside it)."""
+        occ = self.occupancy
+        points = np.atleast_2d(points)
+        idx = occ.index(points)
+        shape = np.array(occ.solid.shape)
+        inside = np.all((idx >= 0) & (idx < shape), axis=1)
+        out = np.empty(len(points))
+        ii = idx[inside]
+        out[inside] = self.edt[ii[:, 0], ii[:, 1], ii[:, 2]] - occ.voxel * np.sqrt(3.0)
+        if (~inside).any():
+            lo, hi = occ.origin, occ.origin + shape * occ.voxel
+            p = points[~inside]
+            gap = np.linalg.norm(np.maximum(0.0, np.maximum(lo - p, p - hi)), axis=1)
+            out[~inside] = gap + self._pad_bound
+        return np.maximum(out, 0.0)
 
     # -- distances -------------------------------------------------------------------------------
     def distance(self, points: np.ndarray, cap: float) -> np.ndarray:
         """Exact distance to the surface, but values at or beyond `cap` come back as `cap`.
 
-        The k triangles with the nearest centres are measured exactly; the answer is certified when
-        it is no farther than the k-th centre distance minus the largest triangle radius (no other
-        triangle can be closer), else those points fall back to every triangle within reach.
+        The triangle of the nearest centre is at most that centre's distance c away, and a triangle
+        whose centre is farther than c + R (R the largest triangle radius) cannot be nearer: so only
+        the centres within c + R are measured, all points in one vectorised pass.
         """
         points = np.atleast_2d(np.asarray(points, dtype=np.float64))
-        self.queries += len(points)
         out = np.full(len(points), float(cap))
         if len(points) == 0:
             return out
-        k = min(16, len(self.triangles))
-        reach = cap + self.tri_radius
-        dk, ik = self.tree.query(points, k=k, distance_upper_bound=reach)
-        dk, ik = dk.reshape(len(points), k), ik.reshape(len(points), k)
-        valid = np.isfinite(dk)
-        if valid.any():
-            p_idx = np.nonzero(valid)[0]
-            t_idx = ik[valid]
-            closest = trimesh.triangles.closest_point(self.triangles[t_idx], points[p_idx])
-            d = np.linalg.norm(closest - points[p_idx], axis=1)
-            np.minimum.at(out, p_idx, d)
-        # certified when fewer than k centres were in reach (all were measured) or the bound holds
-        unsure = valid[:, -1] & (out > dk[:, -1] - self.tri_radius)
-        for i in np.nonzero(unsure)[0]:
-            cand = self.tree.query_ball_point(points[i], r=min(out[i], cap) + self.tri_radius)
-            if cand:
-                closest = trimesh.triangles.closest_point(self.triangles[cand], np.broadcast_to(points[i], (len(cand), 3)))
-                out[i] = min(out[i], float(np.linalg.norm(closest - points[i], axis=1).min()))
-        return np.minimum(out, cap)
+        todo = np.nonzero(self.lower_bound(points) < cap)[0]   # the rest are certainly past the cap
+        self.queries += len(todo)
+        if len(todo) == 0:
+            return out
+        c = np.full(len(points), np.inf)
+        c[todo], _ = self.tree.query(points[todo], k=1, distance_upper_bound=cap + self.tri_radius)
+        near = np.nonzero(np.isfinite(c))[0]
+        if len(near) == 0:
+            return out
+        radius = np.minimum(c[near], cap) + self.tri_radius + 1e-9
+        lists = self.tree.query_ball_point(points[near], r=radius, return_sorted=False)
+        counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+        pidx = np.repeat(near, counts)
+        tidx = np.fromiter((t for x in lists for t in x), dtype=np.int64, count=int(counts.sum()))
+        for s in range(0, len(pidx), 1_000_000):
+            p, t = pidx[s:s + 1_000_000], tidx[s:s + 1_000_000]
+            d = np.linalg.norm(trimesh.triangles.closest_point(self.triangles[t], points[p]) - points[p], axis=1)
+            np.minimum.at(out, p, d)
+        return out
 
     # -- points ----------------------------------------------------------------------------------
     def points_ok(self, points: np.ndarray) -> np.ndarray:

@@ -197,7 +197,10 @@ def _straighten_ends(c, r, occ, solid, free_start: bool, free_end: bool):
             rr = np.full(len(cc), v)
         tip = cc[-1]
         d_tip = np.linalg.norm(cc - tip, axis=1)
-        keep = np.nonzero(d_tip > rr + v)[0]
+        # the local radius falls to zero by the rim, so cut by the curve's typical radius: the
+        # tail within one inscribed ball of the tip is the part that swings out to the rim
+        r_ref = max(v, float(np.percentile(rr, 75)))
+        keep = np.nonzero(d_tip > r_ref + v)[0]
         if len(keep) < 2:
             continue
         last = keep[-1]

@@ -1,0 +1,165 @@
+"""Stages 2-7 on synthetic shapes: occupancy, skeleton, viewpoint equations, safety, visibility, route."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+import planner_core
+from planner_core import synthetic
+from planner_core.occupancy import auto_voxel_size, build_occupancy
+from planner_core.raycast import RayCaster
+from planner_core.safety import SafetyModel
+from planner_core.skeleton import extract_skeleton
+from planner_core.viewpoints import resample, spiral_viewpoints, tangents, transported_basis
+from planner_core.visibility import VisibilityModel
+from tests.core.independent import FclClearance
+
+
+def _prep(mesh, view_distance=20.0):
+    V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    caster = RayCaster(V, F)
+    occ = build_occupancy(V, F, auto_voxel_size(mesh.extents), caster)
+    return V, F, caster, occ, extract_skeleton(occ, view_distance)
+
+
+@pytest.fixture(scope="module")
+def t_shape():
+    return _prep(synthetic.tower_two_arms())
+
+
+def test_occupancy_volume_of_a_closed_tower():
+    mesh = synthetic.tower(height=40, radius=3)
+    V, F, caster, occ, _ = _prep(mesh)
+    vol = occ.solid.sum() * occ.voxel ** 3
+    assert mesh.volume * 0.95 < vol < mesh.volume * 1.6
+
+
+def test_occupancy_fills_an_open_bottomed_tube():
+    """A tube with no bottom (like eth_bigben): the lid at the lowest layer makes it solid."""
+    tube = synthetic.tower(height=30, radius=4)
+    keep = ~np.all(np.isclose(tube.triangles[:, :, 2], 0.0), axis=1)  # drop the bottom cap
+    open_tube = trimesh.Trimesh(tube.vertices, tube.faces[keep])
+    V, F, caster, occ, _ = _prep(open_tube)
+    assert occ.occupied(np.array([[0.0, 0.0, 15.0], [0.0, 0.0, 1.0]])).all()
+    assert not occ.occupied(np.array([[8.0, 0.0, 15.0]])).any()
+
+
+def test_skeleton_of_a_tower_is_one_axial_curve():
+    _, _, _, occ, sk = _prep(synthetic.tower(height=40, radius=3))
+    assert len(sk.curves) == 1
+    c = sk.curves[0]
+    assert c[0][2] < 3.0 and c[-1][2] > 37.0           # bottom to top
+    assert np.abs(c[:, :2]).max() < 1.5                 # near the axis
+
+
+def test_skeleton_of_a_t_reaches_every_extremity(t_shape):
+    _, _, _, occ, sk = t_shape
+    deg = sk.node_degree()
+    assert (deg >= 3).sum() == 1 and (deg == 1).sum() == 4
+    tips = sk.nodes[deg == 1]
+    for target in ([0, 0, 0], [0, 0, 40], [14, 0, 26], [-14, 0, 26]):
+        assert np.linalg.norm(tips - target, axis=1).min() < 3.0, f"no skeleton end near {target}"
+    assert sk.curves[sk.primary][0][2] < 2.0            # the primary curve starts lowest
+
+
+def test_skeleton_of_a_wind_turbine_reaches_the_three_blade_tips():
+    mesh = synthetic.wind_turbine(hub_height=80, blade_length=40)
+    _, _, _, occ, sk = _prep(mesh)
+    deg = sk.node_degree()
+    tips = sk.nodes[deg == 1]
+    hub = np.array([0.0, -4.5, 81.0])
+    for k in range(3):
+        a = np.radians(90 + 120 * k)
+        tip = hub + np.array([np.cos(a), 0, np.sin(a)]) * 41.0
+        assert np.linalg.norm(tips - tip, axis=1).min() < 4.0, f"blade {k} tip not reached"
+    assert np.linalg.norm(tips - [0, 0, 0], axis=1).min() < 3.0
+
+
+def test_resampling_and_tangents_follow_equations_1_to_6():
+    curve = np.array([[0, 0, 0], [0, 0, 10.0], [0, 0, 15.0]])
+    q, k = resample(curve, 2.0)
+    assert len(q) == int(np.floor(15.0 / 2.0)) + 1       # eq. 3
+    assert np.allclose(q[:, 2], np.arange(8) * 2.0)      # eq. 4
+    t = tangents(q)
+    assert np.allclose(t, [0, 0, 1])
+    bent = np.array([[0, 0, 0], [0, 0, 10.0], [10.0, 0, 20.0]])
+    qb, _ = resample(bent, 1.0)
+    tb = tangents(qb)
+    u, v = transported_basis(tb)
+    assert np.allclose(np.einsum("ij,ij->i", u, tb), 0, atol=1e-9)
+    assert np.allclose(np.linalg.norm(u, axis=1), 1) and np.allclose(np.linalg.norm(v, axis=1), 1)
+    # parallel transport: u turns smoothly, never flips between samples
+    assert (np.einsum("ij,ij->i", u[1:], u[:-1]) > 0.8).all()
+
+
+def test_viewpoints_are_d_view_out_along_the_rotating_ray(t_shape):
+    V, F, caster, occ, sk = t_shape
+    vps = spiral_viewpoints(sk, caster, occ, 20.0, 2.0, 40.0, 0.0)
+    assert np.allclose(np.linalg.norm(vps.position - vps.target, axis=1), 20.0)         # eq. 9
+    assert np.allclose((vps.target - vps.position) / 20.0, vps.direction, atol=1e-9)    # eq. 10
+    prim = vps.take(np.nonzero(vps.curve == sk.primary)[0])
+    assert set(np.unique(prim.side)) == {1}                                 # primary: one spiral
+    branch = vps.take(np.nonzero(vps.curve != sk.primary)[0])
+    assert set(np.unique(branch.side)) == {-1, 1}                           # branches: double spiral
+    # the ray angle advances by d_angle per sample: consecutive primary rays 40 degrees apart
+    r = -prim.direction[np.argsort(prim.sample)]
+    ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", r[1:], r[:-1]), -1, 1)))
+    assert np.median(ang) == pytest.approx(40.0, abs=2.0)
+
+
+def test_clearance_matches_fcl_and_segments_are_certified():
+    mesh = synthetic.tower(height=40, radius=3)
+    V, F, caster, occ, _ = _prep(mesh)
+    safety = SafetyModel(V, F, occ, safe_distance=2.0, ground_z=0.0)
+    ref = FclClearance(mesh)
+    rng = np.random.default_rng(3)
+    pts = rng.uniform([-12, -12, 3], [12, 12, 45], size=(40, 3))
+    pts = pts[~occ.occupied(pts)]
+    ours = safety.distance(pts, cap=50.0)
+    theirs = np.array([ref.point_distance(p) for p in pts])
+    assert np.allclose(ours, theirs, atol=1e-3)
+    through = safety.segments_clear(np.array([[-10.0, 0, 20]]), np.array([[10.0, 0, 20]]))
+    grazing = safety.segments_clear(np.array([[-10.0, 4.5, 20]]), np.array([[10.0, 4.5, 20]]))  # 1.5 m off
+    clear = safety.segments_clear(np.array([[-10.0, 6.0, 20]]), np.array([[10.0, 6.0, 20]]))    # 3 m off
+    below = safety.segments_clear(np.array([[-10.0, 9.0, 1.0]]), np.array([[10.0, 9.0, 1.0]]))  # under 2 m
+    assert not through[0] and not grazing[0] and clear[0] and not below[0]
+
+
+def test_visibility_sees_the_near_face_not_the_far_one():
+    box = synthetic.box_building(width=20, depth=12, height=30)
+    V, F = np.asarray(box.vertices), np.asarray(box.faces)
+    vis = VisibilityModel(V, F, RayCaster(V, F), fov_deg=120, max_range=40)
+    seen = vis.visible_facets(np.array([[0.0, -26.0, 15.0]]), np.array([[0.0, 1.0, 0.0]]))[0]
+    centres = box.triangles_center[seen]
+    assert len(seen) > 0
+    assert np.allclose(centres[:, 1], -6.0)               # only the face at y = -6 m
+    assert not np.any(np.isclose(box.triangles_center[:, 1], 6.0)[seen])
+
+
+def test_t_shape_route_flies_branches_out_and_back(t_shape):
+    plan = planner_core.plan(synthetic.tower_two_arms(), {"coverage_target": 0.0})
+    doc = plan.to_json()
+    assert doc["path_viewpoints"][0] is not None
+    first = doc["viewpoints"][doc["path_viewpoints"][0]]
+    assert first["curve"] == doc["skeleton"]["primary"]   # the flight starts on the primary spiral
+    assert plan.stats["min_clearance"] >= 2.0 - 1e-3
+
+
+def test_progress_is_monotonic_and_ends_at_one():
+    seen = []
+    planner_core.plan(synthetic.tower(), progress=lambda stage, f: seen.append((stage, f)))
+    fractions = [f for _, f in seen]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+    assert {"occupancy", "skeleton", "visibility", "route", "stats"} <= {s for s, _ in seen}
+
+
+def test_bad_parameters_raise_input_errors():
+    from planner_core.errors import InputError
+    for bad in ({"fov_deg": 180}, {"angle_step_deg": 0}, {"coverage_target": 1.5}, {"view_distance": -1},
+                {"safe_distance": 30}, {"nonsense": 1}):
+        with pytest.raises(InputError) as err:
+            planner_core.plan(synthetic.tower(), bad)
+        assert err.value.code == "invalid_params"
+        assert err.value.details["errors"][0]["field"]
