@@ -13,6 +13,18 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 UNIT_METRES = {"m": 1.0, "cm": 0.01, "mm": 0.001, "ft": 0.3048, "in": 0.0254}
 
 
+class Origin(BaseModel):
+    """Where the mesh frame's (0, 0, 0) sits on the Earth (WGS84)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    lat: float = Field(..., ge=-90, le=90, description="Latitude of the mesh origin, degrees (WGS84).")
+    lon: float = Field(..., ge=-180, le=180, description="Longitude of the mesh origin, degrees (WGS84).")
+    alt: float = Field(..., ge=-500, le=9_000, description="Height of the mesh origin, metres, in `alt_datum`.")
+    alt_datum: Literal["ellipsoid", "egm96"] = Field(
+        ..., description="`ellipsoid`: height above the WGS84 ellipsoid (GNSS); `egm96`: above mean sea level (EGM96 geoid).")
+
+
 class PlanParams(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -31,6 +43,17 @@ class PlanParams(BaseModel):
     max_triangles: int = Field(2_000_000, ge=1, le=20_000_000, description="Largest mesh accepted, triangles.")
     ground_z: float | None = Field(None, description="Ground height in the mesh frame, metres; default the mesh's lowest point. Nothing is flown below ground_z + safe_distance.")
     gap_fill_time_s: float = Field(10.0, ge=0, le=3600, description="Time budget for densifying and gap filling, seconds.")
+    # --- geo-referencing and missions (issue 4)
+    origin: Origin | None = Field(None, description="WGS84 place of the mesh frame's (0, 0, 0); needed by the geo-referenced waypoint files.")
+    heading_deg: float = Field(0.0, ge=-360, le=360, description="Compass bearing of the mesh +y axis, degrees (0 = north, clockwise).")
+    takeoff: tuple[float, float, float] | None = Field(
+        None, description="Take-off point on the ground in the mesh frame, metres; default the first waypoint's x, y at ground level.")
+    max_waypoints_per_mission: int | None = Field(
+        None, ge=2, le=65_535, description="Most waypoints in one mission; default 99 (Litchi and DJI Fly missions).")
+    speed_mps: float = Field(5.0, gt=0, le=30, description="Cruise speed between waypoints, metres per second.")
+    hover_s: float = Field(2.0, ge=0, le=60, description="Hover time at each photo viewpoint, seconds.")
+    max_flight_time_s: float = Field(1200.0, gt=0, le=36_000, description="Battery endurance of one sortie, seconds.")
+    reserve: float = Field(0.25, ge=0, lt=1, description="Fraction of max_flight_time_s kept unused as battery reserve.")
 
     @model_validator(mode="after")
     def _check_ranges(self) -> "PlanParams":

@@ -1,0 +1,15 @@
+"""`json`: the plan document itself (spiral-inspect/plan@1, local frame, metres, z up)."""
+
+from __future__ import annotations
+
+import json
+
+from . import Exporter, register
+
+
+def render(doc: dict, params) -> bytes:
+    return (json.dumps(doc, indent=1, allow_nan=False) + "\n").encode()
+
+
+EXPORTER = register(Exporter("json", "application/json", "json", False,
+                             "The plan document (spiral-inspect/plan@1): local mesh frame, metres.", render_doc=render))
