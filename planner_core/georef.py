@@ -56,19 +56,19 @@ def origin_required_error(fmt: str | None = None) -> InputError:
 def geoid_grid_path() -> str:
     """Absolute path of egm96_15.gtx: $SPIRAL_INSPECT_GEOID_GRID, PROJ's data directories, then Debian's."""
     env = os.environ.get("SPIRAL_INSPECT_GEOID_GRID")
-    candidates = [env] if env else []
-    try:
+    if env:
+        # a grid named by the environment is the only one tried: a typo must not fall back to another file
+        candidates = [env]
+    else:
         import pyproj.datadir
 
-        candidates += [os.path.join(d, GEOID_GRID) for d in pyproj.datadir.get_data_dir().split(os.pathsep)]
-    except Exception:  # pragma: no cover - pyproj without a data dir
-        pass
-    candidates += [os.path.join(d, GEOID_GRID) for d in ("/usr/share/proj", "/usr/local/share/proj")]
+        dirs = pyproj.datadir.get_data_dir().split(os.pathsep) + ["/usr/share/proj", "/usr/local/share/proj"]
+        candidates = [os.path.join(d, GEOID_GRID) for d in dirs]
     for c in candidates:
         if c and os.path.isfile(c):
             return c
     raise GeoidGridMissing(
-        f"The EGM96 geoid grid {GEOID_GRID} is not installed (looked in {', '.join(c for c in candidates if c)}); "
+        f"The EGM96 geoid grid {GEOID_GRID} is not installed (looked for {', '.join(candidates)}); "
         "install Debian's proj-data or set SPIRAL_INSPECT_GEOID_GRID. Heights above sea level cannot be computed without it.")
 
 

@@ -1,0 +1,107 @@
+"""Geo-referencing: the EGM96 grid is really used, local <-> WGS84 agrees with an independent conversion."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner_core import georef
+from planner_core.georef import GeoidGridMissing, LocalFrame, geoid_height, waypoint_table
+from planner_core.params import Origin, PlanParams
+
+from .conftest import ORIGINS, PATH, make_doc
+from .geo import assert_close_local, to_local
+
+
+def test_geoid_heights_are_the_real_grid():
+    n = geoid_height([8.54, -122.42], [47.37, 37.77])
+    assert n[0] == pytest.approx(47.3, abs=0.5)       # Zurich
+    assert n[1] == pytest.approx(-32.2, abs=0.5)      # San Francisco
+
+
+def test_missing_grid_is_a_loud_error(monkeypatch, tmp_path):
+    monkeypatch.setenv("SPIRAL_INSPECT_GEOID_GRID", str(tmp_path / "missing.gtx"))
+    georef._geoid_transformer.cache_clear()
+    try:
+        with pytest.raises(GeoidGridMissing, match="egm96_15.gtx"):
+            geoid_height(8.54, 47.37)
+        with pytest.raises(GeoidGridMissing):
+            LocalFrame(Origin(lat=47.37, lon=8.54, alt=400, alt_datum="egm96"))
+    finally:
+        monkeypatch.delenv("SPIRAL_INSPECT_GEOID_GRID")
+        georef._geoid_transformer.cache_clear()
+
+
+@pytest.mark.parametrize("heading_deg", [0.0, 30.0, -135.0])
+def test_topocentric_agrees_with_an_independent_conversion(datum, heading_deg):
+    origin = ORIGINS[datum]
+    frame = LocalFrame(Origin(**origin), heading_deg)
+    rng = np.random.default_rng(4)
+    pts = rng.uniform([-500, -500, -20], [500, 500, 300], size=(50, 3))
+    lon, lat, h = frame.to_wgs84(pts)
+    back = to_local(lon, lat, h, origin, heading_deg)
+    assert np.abs(back - pts).max() < 1e-6
+
+
+def test_heading_rotates_the_mesh_frame():
+    frame = LocalFrame(Origin(lat=0.0, lon=0.0, alt=0.0, alt_datum="ellipsoid"), heading_deg=90.0)
+    lon, lat, _ = frame.to_wgs84([[0.0, 100.0, 0.0], [100.0, 0.0, 0.0]])
+    assert lon[0] > 0 and abs(lat[0]) < 1e-9        # mesh +y points east
+    assert lat[1] < 0 and abs(lon[1]) < 1e-9        # mesh +x points south
+
+
+def test_origin_datum_sets_the_origin_height():
+    t = waypoint_table(make_doc(ORIGINS["egm96"]))
+    frame = t.frame
+    lon, lat, h = frame.to_wgs84([[0.0, 0.0, 0.0]])
+    assert h[0] - geoid_height(lon, lat)[0] == pytest.approx(ORIGINS["egm96"]["alt"], abs=1e-6)
+    t = waypoint_table(make_doc(ORIGINS["ellipsoid"]))
+    assert t.frame.to_wgs84([[0.0, 0.0, 0.0]])[2][0] == pytest.approx(ORIGINS["ellipsoid"]["alt"], abs=1e-9)
+
+
+def test_waypoint_table_altitudes(geo_doc):
+    t = waypoint_table(geo_doc)
+    assert t.georeferenced and len(t) == len(PATH)
+    np.testing.assert_allclose(t.takeoff, [20.0, 0.0, 0.0])       # below the first waypoint, on the ground
+    np.testing.assert_allclose(t.h_ellipsoid - t.alt_egm96, geoid_height(t.lon, t.lat), atol=1e-9)
+    # 35 m and less from the take-off point: the Earth's curvature is under 1 mm
+    np.testing.assert_allclose(t.alt_takeoff, np.asarray(PATH)[:, 2], atol=0.01)
+    origin = geo_doc["params"]["origin"]
+    assert_close_local(to_local(t.lon, t.lat, t.h_ellipsoid, origin, geo_doc["params"]["heading_deg"]), PATH)
+
+
+def test_waypoint_table_golden_headings_in_a_rotated_frame():
+    t = waypoint_table(make_doc(ORIGINS["ellipsoid"], heading_deg=30.0))
+    assert t.heading_deg[0] == pytest.approx(300.0)                 # looks along mesh -x: 270 + 30
+    assert t.action == ["photo", None, "photo", None, "photo", "photo"]
+    assert t.hover_s.tolist() == [2.0, 0.0, 2.0, 0.0, 2.0, 2.0]
+
+
+def test_params_validate_the_issue_4_ranges():
+    with pytest.raises(ValueError):
+        PlanParams(origin={"lat": 95, "lon": 0, "alt": 0, "alt_datum": "egm96"})
+    with pytest.raises(ValueError):
+        PlanParams(origin={"lat": 45, "lon": 0, "alt": 0, "alt_datum": "msl"})
+    with pytest.raises(ValueError):
+        PlanParams(reserve=1.0)
+    with pytest.raises(ValueError):
+        PlanParams(max_waypoints_per_mission=1)
+    p = PlanParams(origin={"lat": 45, "lon": 7, "alt": 300, "alt_datum": "ellipsoid"}, takeoff=[1, 2, 0])
+    assert p.origin.alt_datum == "ellipsoid" and p.takeoff == (1.0, 2.0, 0.0)
+
+
+def test_a_grid_of_zeros_is_refused(monkeypatch, tmp_path):
+    # a flat grid is what a silently missing geoid looks like: refuse it
+    import subprocess
+
+    flat = tmp_path / "flat.gtx"
+    subprocess.run(["gdal_create", "-of", "GTX", "-outsize", "37", "19", "-bands", "1", "-ot", "Float32",
+                    "-a_srs", "EPSG:4326", "-a_ullr", "-180", "90", "180", "-90", "-burn", "0", str(flat)], check=True)
+    monkeypatch.setenv("SPIRAL_INSPECT_GEOID_GRID", str(flat))
+    georef._geoid_transformer.cache_clear()
+    try:
+        with pytest.raises(GeoidGridMissing, match="near Zurich"):
+            geoid_height(8.54, 47.37)
+    finally:
+        monkeypatch.delenv("SPIRAL_INSPECT_GEOID_GRID")
+        georef._geoid_transformer.cache_clear()
