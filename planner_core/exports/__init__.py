@@ -133,7 +133,7 @@ def _render_zip(doc: dict, params: PlanParams) -> bytes:
 
 
 # import order is the registry's order
-from . import plan_json, csv_local, geojson, kml, dji_wpml  # noqa: E402,F401
+from . import plan_json, csv_local, geojson, kml, dji_wpml, qgc_plan, mavlink_wpl  # noqa: E402,F401
 
 register(Exporter("zip", ZIP_MEDIA_TYPE, "zip", False, "Every format the plan can give, in one zip.",
                   render_doc=_render_zip))
