@@ -54,12 +54,13 @@ class Exporter:
     render_doc: Callable[[dict, PlanParams], bytes] | None = None
     render_mission: Callable[[WaypointTable, object, PlanParams], bytes] | None = None
     max_waypoints: int | None = None        # the app's limit per mission, None = no known limit
+    stem: str = FILE_STEM                   # file name without extension (unique within the zip of all)
 
     def export(self, doc: dict, params: PlanParams) -> Export:
         if self.needs_origin and params.origin is None:
             raise origin_required_error(self.name)
         if self.render_doc is not None:
-            return Export(self.name, self.media_type, f"{FILE_STEM}.{self.extension}", self.render_doc(doc, params))
+            return Export(self.name, self.media_type, f"{self.stem}.{self.extension}", self.render_doc(doc, params))
         table = waypoint_table(doc, params, require_origin=self.needs_origin)
         for m in table.missions:
             if self.max_waypoints is not None and m.count > self.max_waypoints:
@@ -69,10 +70,10 @@ class Exporter:
                     code="too_many_waypoints")
         if len(table.missions) == 1:
             content = self.render_mission(table, table.missions[0], params)
-            return Export(self.name, self.media_type, f"{FILE_STEM}.{self.extension}", content)
-        files = {f"{FILE_STEM}-{m.index + 1:02d}.{self.extension}": self.render_mission(table, m, params)
+            return Export(self.name, self.media_type, f"{self.stem}.{self.extension}", content)
+        files = {f"{self.stem}-{m.index + 1:02d}.{self.extension}": self.render_mission(table, m, params)
                  for m in table.missions}
-        return Export(self.name, ZIP_MEDIA_TYPE, f"{FILE_STEM}-{self.name}.zip", _zip(files))
+        return Export(self.name, ZIP_MEDIA_TYPE, f"{self.stem}-{self.name}.zip", _zip(files))
 
     def render(self, doc: dict, params: PlanParams | None = None) -> bytes:
         return self.export(doc, params or doc_params(doc)).content
@@ -133,9 +134,9 @@ def _render_zip(doc: dict, params: PlanParams) -> bytes:
 
 
 # import order is the registry's order
-from . import plan_json, csv_local, geojson, kml, dji_wpml, qgc_plan, mavlink_wpl  # noqa: E402,F401
+from . import plan_json, csv_local, geojson, kml, dji_wpml, qgc_plan, mavlink_wpl, litchi_csv  # noqa: E402,F401
 
 register(Exporter("zip", ZIP_MEDIA_TYPE, "zip", False, "Every format the plan can give, in one zip.",
-                  render_doc=_render_zip))
+                  render_doc=_render_zip, stem="spiral-inspect-exports"))
 
 __all__ = ["FORMATS", "Export", "Exporter", "render_exports", "register"]

@@ -32,4 +32,4 @@ def render(doc: dict, params) -> bytes:
 
 
 EXPORTER = register(Exporter("csv", "text/csv", "csv", False,
-                             "Local-frame waypoints: x, y, z (m), heading_deg, gimbal_pitch_deg, viewpoint.", render_doc=render))
+                             "Local-frame waypoints: x, y, z (m), heading_deg, gimbal_pitch_deg, viewpoint.", render_doc=render, stem="path"))

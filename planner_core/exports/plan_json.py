@@ -12,4 +12,4 @@ def render(doc: dict, params) -> bytes:
 
 
 EXPORTER = register(Exporter("json", "application/json", "json", False,
-                             "The plan document (spiral-inspect/plan@1): local mesh frame, metres.", render_doc=render))
+                             "The plan document (spiral-inspect/plan@1): local mesh frame, metres.", render_doc=render, stem="plan"))

@@ -30,7 +30,7 @@ def test_without_origin_all_formats_gives_the_local_ones_only():
     assert not GEO_FORMATS & set(out)
 
 
-@pytest.mark.parametrize("fmt", sorted(GEO_FORMATS & set(FORMATS)))
+@pytest.mark.parametrize("fmt", sorted(GEO_FORMATS))
 def test_geo_format_without_origin_says_what_to_add(fmt):
     with pytest.raises(InputError) as e:
         render_exports(make_doc(), [fmt])
@@ -80,6 +80,7 @@ def test_zip_holds_every_format_the_plan_can_give():
     out = render_exports(doc, ["zip"])["zip"]
     assert out.media_type == "application/zip"
     names = zipfile.ZipFile(io.BytesIO(out.content)).namelist()
+    assert len(names) == len(set(names)) == len(FORMATS) - 1
     for name, e in FORMATS.items():
         if name != "zip":
             assert any(n.endswith("." + e.extension) for n in names), name
@@ -87,9 +88,9 @@ def test_zip_holds_every_format_the_plan_can_give():
 
 def test_zip_without_origin_says_what_was_left_out():
     z = zipfile.ZipFile(io.BytesIO(render_exports(make_doc(), ["zip"])["zip"].content))
-    if GEO_FORMATS & set(FORMATS):
-        assert "origin_required" not in z.read("NOT-INCLUDED.txt").decode()
-        assert "params.origin" in z.read("NOT-INCLUDED.txt").decode()
+    note = z.read("NOT-INCLUDED.txt").decode()
+    assert all(f"{name}:" in note for name in GEO_FORMATS) and "params.origin" in note
+    assert sorted(n for n in z.namelist() if n != "NOT-INCLUDED.txt") == ["path.csv", "plan.json"]
 
 
 def test_exports_are_deterministic():
