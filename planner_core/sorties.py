@@ -166,3 +166,20 @@ def sorties_stats(sorties: list[Sortie]) -> dict:
     return {"sorties": len(sorties),
             "sortie_flight_time_s": [round(s.flight_time_s, 1) for s in sorties],
             "flight_time_s": round(sum(s.flight_time_s for s in sorties), 1)}
+
+
+def make_connect(safety, detours) -> Connect:
+    """The pipeline's `connect`: the straight segment when the SafetyModel certifies it, else a DetourPlanner
+    polyline (whose segments it certified too), else None. The same checks as the flown path."""
+
+    def connect(a, b):
+        a = np.asarray(a, dtype=np.float64)
+        b = np.asarray(b, dtype=np.float64)
+        if not safety.points_ok(np.vstack([a, b])).all():
+            return None
+        if safety.segments_clear(a[None], b[None])[0]:
+            return np.vstack([a, b])
+        way = detours.find(a, b)
+        return None if way is None else np.vstack([a, np.asarray(way).reshape(-1, 3), b])
+
+    return connect
