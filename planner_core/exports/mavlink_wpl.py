@@ -14,11 +14,14 @@ from .mavlink_mission import MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL, mission_ite
 
 
 def _fmt(k: int, v: float) -> str:
+    """param1-4 as short decimals, lat/lon with 9 decimals (about 0.1 mm), altitude in mm."""
     if math.isnan(v):
         return "nan"
     if k in (4, 5):
         return f"{v:.9f}"
-    return f"{v:.3f}" if k == 6 else f"{v:.4f}".rstrip("0").rstrip(".") if v != int(v) else f"{int(v)}"
+    if k == 6:
+        return f"{v:.3f}"
+    return f"{v:.4f}".rstrip("0").rstrip(".")
 
 
 def render_mission(t, mission, params) -> bytes:
