@@ -22,6 +22,7 @@ import os
 from dataclasses import dataclass, field
 
 import numpy as np
+import pydantic
 
 from .errors import InputError, PlannerError
 from .params import Origin, PlanParams
@@ -199,11 +200,20 @@ class WaypointTable:
 
 
 def doc_params(doc: dict, overrides: dict | None = None) -> PlanParams:
-    """The plan document's parameters as PlanParams (members PlanParams does not know are ignored)."""
+    """The plan document's parameters as PlanParams (members PlanParams does not know are ignored).
+
+    `overrides` (e.g. an origin given at download time) are validated like any parameter: InputError
+    with code invalid_params and the failing fields in details.errors.
+    """
     raw = dict(doc.get("params") or {})
     raw.update(overrides or {})
     known = {k: v for k, v in raw.items() if k in PlanParams.model_fields}
-    return PlanParams.model_validate(known)
+    try:
+        return PlanParams.model_validate(known)
+    except pydantic.ValidationError as exc:
+        errs = [{"field": ".".join(str(x) for x in e["loc"]) or "params", "message": e["msg"]} for e in exc.errors()]
+        raise InputError("invalid parameters: " + "; ".join(f"{e['field']}: {e['message']}" for e in errs),
+                         code="invalid_params", details={"errors": errs}) from None
 
 
 def default_takeoff(path, ground_z: float) -> np.ndarray:
@@ -276,6 +286,8 @@ def waypoint_table(doc: dict, params: PlanParams | None = None, require_origin: 
     params = params or doc_params(doc)
     if require_origin and params.origin is None:
         raise origin_required_error()
+    if not doc.get("path"):
+        raise InputError("The plan has no waypoints to export.", code="empty_plan")
     directions = {int(v["index"]): np.asarray(v["direction"], dtype=np.float64) for v in doc.get("viewpoints", [])}
     path_vps = list(doc.get("path_viewpoints") or [None] * len(doc["path"]))
     rows, mission_rows = _mission_rows(doc)

@@ -97,3 +97,22 @@ def test_exports_are_deterministic():
     doc = with_two_sorties(make_doc(ORIGINS["egm96"]))
     a, b = render_exports(doc), render_exports(doc)
     assert {k: v.content for k, v in a.items()} == {k: v.content for k, v in b.items()}
+
+
+def test_bad_origin_override_is_an_input_error():
+    with pytest.raises(InputError) as e:
+        render_exports(make_doc(), ["geojson"], overrides={"origin": {"lat": 123, "lon": 0, "alt": 0, "alt_datum": "egm96"}})
+    assert e.value.code == "invalid_params" and e.value.details["errors"][0]["field"] == "origin.lat"
+
+
+def test_origin_given_at_download_time():
+    out = render_exports(make_doc(), ["geojson"], overrides={"origin": ORIGINS["egm96"]})
+    assert out["geojson"].content.startswith(b'{"type": "FeatureCollection"')
+
+
+def test_empty_plan_is_an_input_error():
+    doc = make_doc(ORIGINS["egm96"])
+    doc["path"], doc["path_viewpoints"] = [], []
+    with pytest.raises(InputError) as e:
+        render_exports(doc, ["kml"])
+    assert e.value.code == "empty_plan"
