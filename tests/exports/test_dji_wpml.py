@@ -8,7 +8,6 @@ import io
 import zipfile
 
 import numpy as np
-import pytest
 from fastkml import kml
 from lxml import etree
 
