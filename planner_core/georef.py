@@ -239,9 +239,13 @@ def doc_takeoff(doc: dict, params: PlanParams) -> np.ndarray:
     return default_takeoff(doc["path"], doc_ground_z(doc, params))
 
 
+# a unit view direction within 0.06 deg of vertical, or a travel under 1 mm sideways, has no heading of its own
+_VERTICAL_TOL = 1e-3
+
+
 def compass_heading_local(v: np.ndarray) -> float | None:
     """Bearing from the mesh +y axis (clockwise, degrees) of a vector's horizontal part; None if vertical."""
-    if math.hypot(v[0], v[1]) < 1e-9:
+    if math.hypot(v[0], v[1]) < _VERTICAL_TOL:
         return None
     return math.degrees(math.atan2(v[0], v[1])) % 360.0
 
