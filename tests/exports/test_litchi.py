@@ -15,6 +15,7 @@ import pytest
 
 from planner_core.errors import InputError
 from planner_core.exports import render_exports
+from planner_core.georef import waypoint_table
 
 from .conftest import ORIGINS, PATH, make_doc, with_two_sorties
 from .geo import assert_close_local, egm96_to_ellipsoid, to_local
@@ -82,3 +83,11 @@ def test_several_sorties_give_numbered_csv(geo_doc):
     z = zipfile.ZipFile(io.BytesIO(out.content))
     assert z.namelist() == ["mission-litchi-01.csv", "mission-litchi-02.csv"]
     assert [len(z.read(n).decode().splitlines()) - 1 for n in z.namelist()] == [4, 5]
+
+
+def test_upward_views_are_limited_to_the_gimbal_range(tmp_path):
+    doc = make_doc(ORIGINS["ellipsoid"])
+    doc["viewpoints"][0]["direction"] = [-0.5, 0.0, 0.8660254]      # 60 degrees up, under a bridge deck
+    rows = _rows(_read(doc, tmp_path))
+    assert float(rows[0]["gimbalpitchangle"]) == 30.0
+    assert waypoint_table(doc).gimbal_pitch_deg[0] == pytest.approx(60.0)   # the table keeps the true angle
