@@ -15,6 +15,7 @@ import io
 from ..errors import InputError
 from ..georef import LATLON_DECIMALS
 from . import Exporter, register
+from .dji_wpml import gimbal_pitch      # Litchi flies DJI aircraft: the same gimbal range
 
 ACTIONS = 15
 HEADER = (["latitude", "longitude", "altitude(m)", "heading(deg)", "curvesize(m)", "rotationdir", "gimbalmode",
@@ -26,7 +27,6 @@ ACTION_NONE, ACTION_STAY, ACTION_PHOTO = -1, 0, 1
 GIMBAL_INTERPOLATE = 2
 ALTITUDE_RELATIVE_TO_TAKEOFF = 0
 ALTITUDE_RANGE_M = (-200.0, 500.0)
-GIMBAL_PITCH_RANGE_DEG = (-90.0, 30.0)
 MAX_SPEED_MPS = 15.0
 MAX_WAYPOINTS = 99
 
@@ -47,7 +47,7 @@ def render_mission(t, mission, params) -> bytes:
             if t.hover_s[i] > 0:
                 actions.append((ACTION_STAY, int(round(float(t.hover_s[i]) * 1000))))
         actions += [(ACTION_NONE, 0)] * (ACTIONS - len(actions))
-        pitch = min(max(float(t.gimbal_pitch_deg[i]), GIMBAL_PITCH_RANGE_DEG[0]), GIMBAL_PITCH_RANGE_DEG[1])
+        pitch = gimbal_pitch(t.gimbal_pitch_deg[i])
         row = [f"{t.lat[i]:.{LATLON_DECIMALS}f}", f"{t.lon[i]:.{LATLON_DECIMALS}f}", f"{alt:.3f}",
                f"{float(t.heading_deg[i]) % 360.0:.2f}", "0", "0", GIMBAL_INTERPOLATE, f"{pitch:.2f}"]
         for kind, param in actions:
