@@ -17,6 +17,7 @@ from .raycast import RayCaster
 from .route import DetourPlanner, RouteBuilder, Stop, cheapest_insertion, finalize
 from .safety import SafetyModel
 from .skeleton import extract_skeleton
+from .sorties import make_connect, sorties_json, sorties_stats, split_sorties
 from .types import Plan, Route, Viewpoints
 from .viewpoints import spiral_viewpoints
 from .visibility import VisibilityModel
@@ -217,6 +218,15 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     counters["branch_retries"] = len(builder.retries)
     done("route")
 
+    # sorties: missions that fit the aircraft, each from and back to the take-off point
+    sorties = []
+    try:
+        sorties = split_sorties([s.point for s in stops], [s.vp for s in stops], params,
+                                make_connect(safety, detours), ground_z=ground_z)
+    except PlanningFailed as exc:
+        warnings.append(f"the path is not split into sorties: {exc.message}")
+    done("route")
+
     if not any(s.vp is not None for s in stops):
         raise PlanningFailed("no safe viewpoint sees the structure: reduce safe_distance or view_distance, or check the mesh scale",
                              code="no_viewpoints")
@@ -260,6 +270,7 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
         "voxel_size": voxel,
         "rays_cast": int(vis.rays_cast),
         **counters,
+        **sorties_stats(sorties),
         "timings": {},
         "warnings": warnings,
     }
@@ -270,4 +281,4 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     if loaded.filename:
         mesh_info["filename"] = loaded.filename
     return Plan(params=params.effective(voxel, ground_z), mesh=mesh_info, skeleton=skeleton, viewpoints=final,
-                route=route, stats=stats, facet_covered=covered)
+                route=route, stats=stats, facet_covered=covered, extras={"sorties": sorties_json(sorties)})

@@ -15,7 +15,23 @@ from planner_core.params import PlanParams, cli_flag
 
 EXIT_BAD_INPUT = 2
 EXIT_PLANNING_FAILED = 3
-_SKIP = {"max_triangles", "gap_fill_time_s", "ground_z"}  # kept for the API; still settable below
+# parameters that are not plain numbers or words: parsed from comma-separated text
+_COMPOSITE = {"origin": "LAT,LON,ALT[,ellipsoid|egm96]", "takeoff": "X,Y,Z"}
+
+
+def _format_names() -> list[str]:
+    from planner_core.exports import FORMATS
+    return list(FORMATS)
+
+
+def _composite(name: str, text: str):
+    parts = [x.strip() for x in text.split(",")]
+    if name == "takeoff":
+        return [float(x) for x in parts]
+    out = {"lat": float(parts[0]), "lon": float(parts[1]), "alt": float(parts[2])}
+    if len(parts) > 3:
+        out["alt_datum"] = parts[3]
+    return out
 
 
 def _flag_type(annotation) -> type:
@@ -34,12 +50,19 @@ def register(sub) -> None:
     p.add_argument("-o", "--out", required=True, help="output folder (created)")
     for name, field in PlanParams.model_fields.items():
         kwargs = {"dest": name, "default": None, "help": (field.description or "")}
+        if name in _COMPOSITE:
+            kwargs.update(type=str, metavar=_COMPOSITE[name])
+            p.add_argument(cli_flag(name), **kwargs)
+            continue
         choices = getattr(field.annotation, "__args__", None)
         if choices and all(isinstance(c, str) for c in choices):
             kwargs["choices"] = list(choices)
         else:
             kwargs["type"] = _flag_type(field.annotation)
         p.add_argument(cli_flag(name), **kwargs)
+    p.add_argument("--formats", default="json",
+                   help="comma-separated waypoint files to write beside plan.json: " + ", ".join(_format_names())
+                   + " (geo-referenced ones need --origin)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -73,10 +96,25 @@ def run(args) -> int:
     import planner_core
     from planner_core.errors import InputError, PlannerError
 
+    from planner_core.exports import render_exports
+
     params = {name: getattr(args, name) for name in PlanParams.model_fields if getattr(args, name) is not None}
+    formats = [f.strip() for f in args.formats.split(",") if f.strip()]
     progress = _Progress(args.quiet)
     try:
+        for name in _COMPOSITE:
+            if name in params:
+                try:
+                    params[name] = _composite(name, params[name])
+                except (ValueError, IndexError):
+                    raise InputError(f"--{name} takes {_COMPOSITE[name]}", code="invalid_params") from None
+        unknown = [f for f in formats if f not in _format_names()]
+        if unknown:
+            raise InputError(f"unknown format {', '.join(unknown)}: choose from {', '.join(_format_names())}",
+                             code="unknown_format")
         plan = planner_core.plan(args.mesh, params, progress=progress)
+        doc = plan.to_json()
+        exports = render_exports(doc, [f for f in formats if f != "json"]) if [f for f in formats if f != "json"] else {}
     except FileNotFoundError:
         progress.close()
         print(f"error: no such mesh file: {args.mesh}", file=sys.stderr)
@@ -89,10 +127,17 @@ def run(args) -> int:
         progress.close()
         print(f"planning failed [{exc.code}]: {exc.message}", file=sys.stderr)
         return EXIT_PLANNING_FAILED
+    except Exception as exc:  # a bug, not the user's input: still a message, never a traceback
+        progress.close()
+        print(f"planning failed [internal_error]: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_PLANNING_FAILED
     progress.close()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "plan.json").write_text(json.dumps(plan.to_json(), indent=1))
+    (out / "plan.json").write_text(json.dumps(doc, indent=1))
+    for exp in exports.values():
+        # the registry names its files; only the base name is used, never a path
+        (out / Path(exp.filename).name).write_bytes(exp.content)
     s = plan.stats
     print(f"{out / 'plan.json'}: {s['viewpoints']} viewpoints, coverage {s['coverage']:.2%} of facets "
           f"({s['coverage_inspectable']:.2%} inspectable, {s['coverage_area']:.2%} of area), "

@@ -10,8 +10,6 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 SHARED = Path(os.environ.get("SPIRAL_SHARED", REPO.parent / "shared"))
 MESHES = SHARED / "meshes"
-# the CGAL and bunny models are dimensionless (about 1 unit): scaled to about 30 m
-DIMENSIONLESS = {"cgal_cactus.stl": 30.0, "cgal_man.stl": 30.0, "npm_bunny.stl": 3.0}
 
 
 def shared_meshes() -> list[Path]:

@@ -44,3 +44,13 @@ def test_planning_failure_exits_3(tmp_path):
     r = _run("plan", str(thin), "-o", str(tmp_path), "--voxel-size", "5")
     assert r.returncode == 3, r.stderr
     assert "planning failed" in r.stderr
+
+
+def test_formats_are_written_and_geo_formats_need_an_origin(tmp_path):
+    r = _run("plan", str(SAMPLE), "-o", str(tmp_path), "--formats", "json,csv,geojson,kml",
+             "--origin", "47.3769,8.5417,408,egm96", "--quiet")
+    assert r.returncode == 0, r.stderr
+    names = {p.name for p in tmp_path.iterdir()}
+    assert {"plan.json", "path.csv", "mission.geojson", "mission.kml"} <= names
+    r = _run("plan", str(SAMPLE), "-o", str(tmp_path / "b"), "--formats", "kml", "--quiet")
+    assert r.returncode == 2 and "origin" in r.stderr and "Traceback" not in r.stderr
