@@ -55,7 +55,9 @@ def recount_visible(mesh: trimesh.Trimesh, positions, directions, fov_deg: float
     caster = RayMeshIntersector(mesh)
     verts = np.asarray(mesh.vertices)
     cos_half = np.cos(np.radians(fov_deg / 2.0))
-    tol = 1e-4 * float(mesh.scale)
+    # a hit this close before the vertex is the vertex's own facets (the same tolerance the
+    # definition of "unoccluded" uses in the planner: 1e-5 of the model's size)
+    tol = 1e-5 * float(np.max(mesh.extents))
     covered = np.zeros(len(mesh.faces), bool)
     for p, d in zip(positions, directions):
         p, d = np.asarray(p, float), np.asarray(d, float) / np.linalg.norm(d)

@@ -78,11 +78,8 @@ def _check(source, params: dict, expected):
     dirs = [v["direction"] for v in doc["viewpoints"]]
     covered = recount_visible(mesh, pos, dirs, doc["params"]["fov_deg"], doc["params"]["max_range"])
     n = len(mesh.faces)
-    # never over-claimed; under-claimed by at most 1% (the planner stops its rays closer to the
-    # vertex than the recount does, so coplanar overlapping parts read occluded there first)
     recount, reported = int(covered.sum()), stats["covered_facets"]
-    assert reported <= recount + max(3, 0.002 * n), f"reported {reported} > recount {recount}"
-    assert recount - reported <= max(3, 0.01 * n), f"recount {recount} vs reported {reported}"
+    assert abs(recount - reported) <= max(3, 0.002 * n), f"recount {recount} vs reported {reported}"
     assert stats["coverage"] == pytest.approx(stats["covered_facets"] / n)
     area = mesh.area_faces
     assert stats["coverage_area"] == pytest.approx(area[covered].sum() / area.sum(), abs=0.01)
