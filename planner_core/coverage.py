@@ -18,6 +18,7 @@ from .types import Viewpoints
 from .visibility import VisibilityModel
 
 BATCH_FACETS = 24
+MAX_ROUNDS = 40   # the deterministic limit; the time budget is a safety valve
 
 
 def gap_candidates(uncovered: np.ndarray, vertices: np.ndarray, faces: np.ndarray, view_distance: float,
@@ -68,7 +69,7 @@ def fill_gaps(covered: np.ndarray, eligible: np.ndarray, target: float, vis: Vis
     added, added_seen = [], []
     rounds = 0
     stale = 0
-    while share() < target and time.perf_counter() < deadline and stale < 4:
+    while share() < target and time.perf_counter() < deadline and stale < 4 and rounds < MAX_ROUNDS:
         rounds += 1
         uncovered = np.nonzero(~covered & eligible)[0]
         cand = gap_candidates(uncovered, vis.vertices, vis.faces, view_distance, safety, rng)

@@ -24,6 +24,11 @@ from .safety import SafetyModel
 from .types import Skeleton, Viewpoints
 
 RETRY_STEP_DEG = 10.0
+# the paper rotates until the entry is safe; here each branch gets at most this many 10-degree turns
+# and the detour stage connects what is left (deterministic limits; the clocks are only safety valves)
+MAX_TURNS_PER_BRANCH = 9
+MAX_TURNS_TOTAL = 120
+DETOUR_EXPANSIONS_TOTAL = 3_000_000
 
 
 @dataclass
@@ -46,7 +51,7 @@ def _curve_spirals(vps: Viewpoints, alive: np.ndarray, c: int) -> tuple[list[int
 
 class RouteBuilder:
     def __init__(self, skeleton: Skeleton, safety: SafetyModel, view_distance: float, regenerate=None,
-                 retry_budget_s: float = 2.0):
+                 retry_budget_s: float = 10.0):
         """`regenerate(curve, start_offset_deg) -> bool` replaces curve's viewpoints in the pool
         (the pipeline owns the pool) and returns whether any remain."""
         self.sk = skeleton
@@ -54,6 +59,7 @@ class RouteBuilder:
         self.view_distance = view_distance
         self.regenerate = regenerate
         self.retries: dict[int, float] = {}
+        self.turns = 0
         # the paper retries until the entry is safe; here a time budget bounds it on skeletons with
         # many branches, and the detour stage connects whatever is left
         self.retry_deadline = None
@@ -135,7 +141,7 @@ class RouteBuilder:
         """The branch's two spirals, entered at the nearer open end; retried with a rotated start
         angle while the entry segment is unsafe."""
         here = stops[-1].point if stops else None
-        for attempt in range(int(360 / RETRY_STEP_DEG)):
+        for attempt in range(MAX_TURNS_PER_BRANCH + 1):
             pool, alive = vps_getter()
             a, b = _curve_spirals(pool, alive, c)
             if not a and not b:
@@ -152,8 +158,9 @@ class RouteBuilder:
                 return out, back
             if self.retry_deadline is None:
                 self.retry_deadline = time.perf_counter() + self.retry_budget_s
-            if time.perf_counter() > self.retry_deadline:
+            if attempt == MAX_TURNS_PER_BRANCH or self.turns >= MAX_TURNS_TOTAL or time.perf_counter() > self.retry_deadline:
                 return out, back
+            self.turns += 1
             self.retries[c] = (attempt + 1) * RETRY_STEP_DEG
             if not self.regenerate(c, self.retries[c]):
                 return [], []
@@ -185,6 +192,7 @@ class DetourPlanner:
         # bounded planning time: past the budget, unreachable viewpoints are dropped, not searched
         self.deadline = None
         self.budget_exhausted = False
+        self.expansions_left = DETOUR_EXPANSIONS_TOTAL
 
     def _build(self, exact_band: bool = False):
         """Free cells: the safety model's certified clearance bound at every cell centre is at least
@@ -256,7 +264,7 @@ class DetourPlanner:
     def find(self, a: np.ndarray, b: np.ndarray, max_expansions: int = 60_000) -> np.ndarray | None:
         """Intermediate waypoints (k, 3) of a safe polyline a -> ... -> b, or None."""
         self.calls += 1
-        if self.deadline is not None and time.perf_counter() > self.deadline:
+        if self.expansions_left <= 0 or (self.deadline is not None and time.perf_counter() > self.deadline):
             self.budget_exhausted = True
             return None
         via = self._via(a, b)
@@ -295,11 +303,20 @@ class DetourPlanner:
         gx, gy, gz = g
         cost[start] = 0.0
         heap = [(0.0, 0.0, start, s[0], s[1], s[2])]
+        max_expansions = min(max_expansions, self.expansions_left)
+        try:
+            return self._astar_loop(heap, cost, came, goal, gx, gy, gz, nx, ny, nz, free, max_expansions)
+        finally:
+            self.expansions_left -= self._last_expansions
+
+    def _astar_loop(self, heap, cost, came, goal, gx, gy, gz, nx, ny, nz, free, max_expansions):
         expansions = 0
         w = 1.5
+        self._last_expansions = 0
         while heap and expansions < max_expansions:
             _, c, cur, x, y, z = heapq.heappop(heap)
             if cur == goal:
+                self._last_expansions = expansions
                 out = []
                 while cur != -1:
                     out.append((cur // (ny * nz), (cur // nz) % ny, cur % nz))
@@ -321,6 +338,7 @@ class DetourPlanner:
                     came[nb] = cur
                     hh = math.sqrt((xx - gx) ** 2 + (yy - gy) ** 2 + (zz - gz) ** 2)
                     heapq.heappush(heap, (nc + w * hh, nc, nb, xx, yy, zz))
+        self._last_expansions = expansions
         return None
 
     def _shortcut(self, poly: np.ndarray) -> np.ndarray | None:
