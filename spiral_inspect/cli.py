@@ -7,7 +7,7 @@ import importlib
 import sys
 
 # modules that add subcommands; each defines register(subparsers) and sets a `func` default
-COMMAND_MODULES = ["spiral_inspect.plan_cmd"]
+COMMAND_MODULES = ["spiral_inspect.plan_cmd", "spiral_inspect.service_cmd"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,115 @@
+"""Response bodies (for the OpenAPI document; the planner's PlanParams is the request's params model)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Status = Literal["queued", "running", "succeeded", "failed", "canceled"]
+
+PLAN_EXAMPLE = {
+    "id": "3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11",
+    "status": "succeeded",
+    "progress": {"stage": "done", "percent": 100.0},
+    "created_at": "2026-12-13T09:30:00.120000Z",
+    "started_at": "2026-12-13T09:30:00.180000Z",
+    "finished_at": "2026-12-13T09:30:02.410000Z",
+    "params": {"units": "m", "view_distance": 20.0, "safe_distance": 2.0},
+    "mesh": {"filename": "eth_bigben.stl", "bytes": 26384,
+             "sha256": "9b1e5c0f3e2f4a1d8c7b6a5f4e3d2c1b0a9f8e7d6c5b4a3f2e1d0c9b8a7f6e5d", "triangles": 526},
+    "stats": {"viewpoints": 212, "path_length_m": 1830.4, "coverage": 0.97},
+    "error": None,
+    "links": {"self": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11",
+              "plan": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/plan",
+              "exports": {"plan": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/exports/plan",
+                          "csv": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/exports/csv"}},
+}
+
+
+class ErrorBody(BaseModel):
+    code: str = Field(description="Stable machine code, e.g. plan_not_found, invalid_params, mesh_truncated.")
+    message: str = Field(description="What went wrong and what to change, for people.")
+    details: Any = Field(None, description="Further facts: the offending fields, limits, status.")
+
+
+class ErrorResponse(BaseModel):
+    error: ErrorBody
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"error": {"code": "invalid_params", "message": "invalid value for params.view_distance",
+                   "details": [{"field": "params.view_distance", "message": "Input should be greater than 0",
+                                "type": "greater_than"}]}}]})
+
+
+class Progress(BaseModel):
+    stage: str = Field(description="Planner stage being run (queued, starting, ..., done).")
+    percent: float = Field(ge=0, le=100)
+
+
+class MeshInfo(BaseModel):
+    filename: str
+    bytes: int
+    sha256: str
+    triangles: int
+
+
+class PlanLinks(BaseModel):
+    self: str
+    plan: str = Field(description="The plan document (spiral-inspect/plan@1), once succeeded.")
+    exports: dict[str, str] = Field(description="format -> URL of each stored export (empty until succeeded).")
+
+
+class PlanResource(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [PLAN_EXAMPLE]})
+
+    id: str
+    status: Status
+    progress: Progress
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    params: dict[str, Any] = Field(description="The validated planner parameters (PlanParams), defaults filled in.")
+    mesh: MeshInfo
+    stats: dict[str, Any] | None = Field(description="Planner statistics, when succeeded.")
+    error: ErrorBody | None = Field(description="Why the plan failed, when failed.")
+    links: PlanLinks
+
+
+class PlanPage(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"items": [PLAN_EXAMPLE], "next_cursor": "WyIyMDI2LTEyLTEzVDA5OjMwOjAwLjEyWiIsICIzZjBjIl0",
+         "links": {"next": "/plans?limit=1&cursor=WyIyMDI2LTEyLTEzVDA5OjMwOjAwLjEyWiIsICIzZjBjIl0"}}]})
+
+    items: list[PlanResource] = Field(description="Newest first.")
+    next_cursor: str | None = Field(description="Pass as `cursor` for the next page; null on the last page.")
+    links: dict[str, str | None]
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+
+
+class Ready(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{"status": "ready",
+                                                               "checks": {"database": "ok", "broker": "ok"}}]})
+    status: Literal["ready"] = "ready"
+    checks: dict[str, str]
+
+
+class FormatInfo(BaseModel):
+    media_type: str
+    extension: str
+    needs_origin: bool
+
+
+class Info(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "version": "0.1.0", "schema": "spiral-inspect/plan@1",
+        "limits": {"max_upload_bytes": 67108864, "max_triangles": 1000000},
+        "formats": {"plan": {"media_type": "application/json", "extension": "json", "needs_origin": False},
+                    "csv": {"media_type": "text/csv", "extension": "csv", "needs_origin": False}}}]})
+    version: str
+    schema_: str = Field(alias="schema", description="Plan document schema the service produces.")
+    limits: dict[str, int]
+    formats: dict[str, FormatInfo]

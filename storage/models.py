@@ -1,0 +1,92 @@
+"""The one schema definition: plans, their uploaded mesh, the result and the exports.
+
+Imported by api/, worker/ and migrations/. Any change here needs a new Alembic revision and a bump
+of SCHEMA_REVISION (tests/service/test_migrations.py checks both agree).
+"""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+
+from sqlalchemy import (JSON, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, MetaData,
+                        String, UniqueConstraint, text)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+# the Alembic revision this code needs (the head of migrations/versions)
+SCHEMA_REVISION = "0001_initial"
+
+STATUSES = ("queued", "running", "succeeded", "failed", "canceled")
+ACTIVE_STATUSES = ("queued", "running")
+ANONYMOUS = "anonymous"
+
+# deterministic constraint names, so migrations can name what they alter
+NAMING = {"ix": "ix_%(table_name)s_%(column_0_N_name)s", "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+          "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s", "pk": "pk_%(table_name)s"}
+
+
+def utcnow() -> datetime:
+    return datetime.now(timezone.utc)
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING)
+
+
+class PlanRow(Base):
+    __tablename__ = "plans"
+
+    id: Mapped[str] = mapped_column(String(36), primary_key=True)
+    owner: Mapped[str] = mapped_column(String(128), server_default=text(f"'{ANONYMOUS}'"))
+    status: Mapped[str] = mapped_column(String(16), server_default=text("'queued'"))
+    params: Mapped[dict] = mapped_column(JSON)
+    progress_stage: Mapped[str] = mapped_column(String(64), server_default=text("'queued'"))
+    progress_percent: Mapped[float] = mapped_column(Float, server_default=text("0"))
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    error: Mapped[dict | None] = mapped_column(JSON)
+    attempts: Mapped[int] = mapped_column(Integer, server_default=text("0"))
+    # Idempotency-Key and a digest of the request it came with (same key, other body: refused)
+    idempotency_key: Mapped[str | None] = mapped_column(String(255))
+    request_sha256: Mapped[str] = mapped_column(String(64))
+
+    __table_args__ = (
+        UniqueConstraint("owner", "idempotency_key"),
+        # newest-first listing with an optional status filter, cursor on (created_at, id)
+        Index(None, "owner", "created_at", "id"),
+        Index(None, "owner", "status", "created_at", "id"),
+    )
+
+
+class MeshRow(Base):
+    __tablename__ = "meshes"
+
+    plan_id: Mapped[str] = mapped_column(ForeignKey("plans.id", ondelete="CASCADE"), primary_key=True)
+    filename: Mapped[str] = mapped_column(String(255))
+    size_bytes: Mapped[int] = mapped_column(Integer)
+    sha256: Mapped[str] = mapped_column(String(64))
+    triangles: Mapped[int] = mapped_column(Integer)
+    content: Mapped[bytes] = mapped_column(LargeBinary)
+
+
+# child rows go with their plan (ON DELETE CASCADE; SQLite connections enable foreign keys)
+
+
+class ResultRow(Base):
+    __tablename__ = "results"
+
+    plan_id: Mapped[str] = mapped_column(ForeignKey("plans.id", ondelete="CASCADE"), primary_key=True)
+    document: Mapped[dict] = mapped_column(JSON)          # spiral-inspect/plan@1
+    stats: Mapped[dict] = mapped_column(JSON)
+    planner_seconds: Mapped[float] = mapped_column(Float)  # wall time inside planner_core.plan
+
+
+class ExportRow(Base):
+    __tablename__ = "exports"
+
+    plan_id: Mapped[str] = mapped_column(ForeignKey("plans.id", ondelete="CASCADE"), primary_key=True)
+    format: Mapped[str] = mapped_column(String(32), primary_key=True)
+    media_type: Mapped[str] = mapped_column(String(128))
+    filename: Mapped[str] = mapped_column(String(255))
+    size_bytes: Mapped[int] = mapped_column(Integer)
+    content: Mapped[bytes] = mapped_column(LargeBinary)

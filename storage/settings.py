@@ -1,0 +1,94 @@
+"""Service settings, read from the environment: the one class the API, the worker and the CLI share.
+
+The embedded default needs no server: SQLite for data and kombu's filesystem transport as the
+Celery broker, both under ./var. Point DATABASE_URL and BROKER_URL at PostgreSQL and Redis for the
+distributed deployment.
+"""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+# the Celery task the API enqueues by name (api/ never imports worker/)
+PLAN_TASK = "spiral_inspect.plan"
+FILESYSTEM_BROKER = "filesystem://"
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="", case_sensitive=False, extra="ignore")
+
+    database_url: str = Field("sqlite:///var/spiral-inspect.sqlite3",
+                              description="SQLAlchemy URL: sqlite:///path or postgresql://user@host/db (psycopg 3).")
+    broker_url: str = Field(FILESYSTEM_BROKER + "var/broker",
+                            description="Celery broker: redis://host:6379/0, or filesystem://<folder> (no server).")
+    plan_queue: str = Field("plans", description="Celery queue the plan tasks go to.")
+    max_upload_bytes: int = Field(64 * 1024 * 1024, gt=0, description="Largest mesh upload accepted, bytes.")
+    max_triangles: int = Field(1_000_000, gt=0, description="Largest mesh accepted, triangles (caps params.max_triangles).")
+    plan_soft_time_limit_s: float = Field(600.0, gt=0, description="Planning time after which a plan fails with time_limit_exceeded.")
+    plan_hard_time_limit_s: float = Field(660.0, gt=0, description="Planning time after which the worker process is killed.")
+    plan_max_attempts: int = Field(3, ge=1, description="Deliveries of one plan (worker crashes) before it is failed.")
+    progress_interval_s: float = Field(0.5, ge=0, description="Least time between two progress writes of a plan.")
+    worker_concurrency: int = Field(1, ge=1, description="Plans one worker process runs at once.")
+    api_keys: str = Field("", description="Comma-separated key=owner pairs; empty: no authentication, owner 'anonymous'.")
+
+    @field_validator("database_url")
+    @classmethod
+    def _psycopg3(cls, url: str) -> str:
+        # the psycopg2 driver SQLAlchemy picks for plain postgresql:// is not installed
+        for prefix in ("postgres://", "postgresql://"):
+            if url.startswith(prefix):
+                return "postgresql+psycopg://" + url[len(prefix):]
+        return url
+
+    @property
+    def broker_folder(self) -> str | None:
+        """The folder of the filesystem broker, None for a server broker."""
+        if not self.broker_url.startswith(FILESYSTEM_BROKER):
+            return None
+        return os.path.abspath(self.broker_url[len(FILESYSTEM_BROKER):] or "var/broker")
+
+    def api_key_owners(self) -> dict[str, str]:
+        pairs = [p.strip() for p in self.api_keys.split(",") if p.strip()]
+        return dict(p.split("=", 1) if "=" in p else (p, p) for p in pairs)
+
+    def celery_config(self) -> dict:
+        """Celery configuration both the API (to send) and the worker (to consume) use."""
+        config = {
+            "broker_url": self.broker_url,
+            "broker_connection_retry_on_startup": True,
+            "broker_connection_timeout": 2,
+            "task_default_queue": self.plan_queue,
+            "task_routes": {PLAN_TASK: {"queue": self.plan_queue}},
+            "task_ignore_result": True,      # the database holds job state, not a result backend
+            "task_serializer": "json",
+            "accept_content": ["json"],
+            # a publish to a dead broker fails fast so POST can answer 503
+            "task_publish_retry_policy": {"max_retries": 2, "interval_start": 0, "interval_step": 0.2, "interval_max": 0.5},
+        }
+        folder = self.broker_folder
+        if folder:
+            queue_dir = os.path.join(folder, "queue")
+            done_dir = os.path.join(folder, "processed")
+            for d in (queue_dir, done_dir):
+                os.makedirs(d, exist_ok=True)
+            config["broker_url"] = FILESYSTEM_BROKER
+            config["broker_transport_options"] = {
+                "data_folder_in": queue_dir, "data_folder_out": queue_dir,
+                # a processed folder on the same filesystem makes taking a message an atomic rename,
+                # so two workers never get the same one
+                "store_processed": True, "processed_folder": done_dir,
+                "control_folder": os.path.join(folder, "control"),
+                "polling_interval": 0.05,
+            }
+        else:
+            config["broker_transport_options"] = {"visibility_timeout": int(self.plan_hard_time_limit_s) + 600}
+        return config
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    return Settings()

@@ -1,0 +1,1 @@
+"""Celery workers that run the planner on stored plans. Never imports api/."""

@@ -1,0 +1,72 @@
+"""The Celery app of the plan workers: `spiral-inspect worker` or `celery -A worker.app worker`."""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+
+from celery import Celery
+from celery.signals import worker_init, worker_process_init
+
+from storage import Database, SchemaNotCurrent, get_settings
+
+log = logging.getLogger("spiral_inspect.worker")
+
+settings = get_settings()
+
+app = Celery("spiral_inspect", include=["worker.tasks"])
+app.conf.update(settings.celery_config())
+app.conf.update(
+    task_acks_late=True,                # a plan whose worker dies goes back to the queue ...
+    task_reject_on_worker_lost=True,    # ... also when the child process is killed
+    worker_prefetch_multiplier=1,       # plans are long: don't hoard messages another worker could run
+    worker_concurrency=settings.worker_concurrency,
+    task_soft_time_limit=settings.plan_soft_time_limit_s,
+    task_time_limit=settings.plan_hard_time_limit_s,
+    worker_hijack_root_logger=False,
+    worker_send_task_events=False,
+)
+
+_database: Database | None = None
+
+
+def database() -> Database:
+    """This process's Database (created lazily: each prefork child needs its own connections)."""
+    global _database
+    if _database is None:
+        _database = Database(settings.database_url)
+    return _database
+
+
+@worker_init.connect
+def _check_schema(**_):
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        database().check_schema()
+    except SchemaNotCurrent as exc:
+        log.critical("refusing to start: %s", exc)
+        raise SystemExit(2) from None
+    _clean_processed_messages()
+
+
+@worker_process_init.connect
+def _after_fork(**_):
+    # connections inherited from the parent must not be shared with it
+    if _database is not None:
+        _database.engine.dispose(close=False)
+
+
+def _clean_processed_messages(max_age_s: float = 86400) -> None:
+    """The filesystem broker keeps taken messages (for atomic takes); drop those older than a day."""
+    options = app.conf.broker_transport_options or {}
+    folder = options.get("processed_folder") if settings.broker_folder else None
+    if not folder or not os.path.isdir(folder):
+        return
+    cutoff = time.time() - max_age_s
+    for entry in os.scandir(folder):
+        try:
+            if entry.is_file() and entry.stat().st_mtime < cutoff:
+                os.remove(entry.path)
+        except OSError:
+            pass

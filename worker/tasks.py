@@ -1,0 +1,186 @@
+"""The plan task: run the planner on a stored plan and store its result. The database holds job state.
+
+Idempotent: a redelivered or rerun task plans again and overwrites the result. A plan deleted
+(canceled) while running is noticed at the next progress write and abandoned.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+
+from billiard.exceptions import SoftTimeLimitExceeded
+from celery.worker.request import Request
+from sqlalchemy import delete, select, update
+
+import planner_core
+from planner_core.errors import PlannerError
+from storage import PLAN_TASK, ExportRow, MeshRow, PlanRow, ResultRow, is_transient, utcnow
+
+from .app import app, database, settings
+
+log = logging.getLogger("spiral_inspect.worker")
+
+MAX_DB_RETRIES = 4
+
+
+class PlanGone(Exception):
+    """The plan was deleted or canceled while the worker had it."""
+
+
+def error_doc(code: str, message: str, **details) -> dict:
+    out = {"code": code, "message": message}
+    if details:
+        out["details"] = details
+    return out
+
+
+def mark_failed(plan_id: str, error: dict) -> None:
+    """Set a plan failed unless it already finished (used from the task and the worker parent)."""
+    with database().write() as s:
+        s.execute(update(PlanRow).where(PlanRow.id == plan_id, PlanRow.status.in_(("queued", "running")))
+                  .values(status="failed", error=error, finished_at=utcnow()))
+
+
+class PlanRequest(Request):
+    """Runs in the worker's parent process: a hard time limit kills the child before it can say so."""
+
+    def on_timeout(self, soft, timeout):
+        super().on_timeout(soft, timeout)
+        if not soft:
+            plan_id = self.args[0] if self.args else None
+            try:
+                mark_failed(plan_id, error_doc(
+                    "time_limit_exceeded",
+                    f"planning was stopped after the hard time limit of {timeout:g} s", limit_s=timeout))
+            except Exception:   # the parent must survive a database outage
+                log.exception("could not mark plan %s failed after its hard time limit", plan_id)
+
+
+class ProgressWriter:
+    """The planner's progress callback: writes stage and percent at most every `interval` seconds."""
+
+    def __init__(self, plan_id: str, interval: float):
+        self.plan_id = plan_id
+        self.interval = interval
+        self.last = 0.0
+        self.percent = 0.0
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        now = time.monotonic()
+        percent = round(min(max(float(fraction), 0.0), 1.0) * 100, 1)
+        self.percent = max(self.percent, percent)   # never goes back, whatever a stage reports
+        if now - self.last < self.interval:
+            return
+        self.last = now
+        try:
+            with database().write() as s:
+                changed = s.execute(
+                    update(PlanRow).where(PlanRow.id == self.plan_id, PlanRow.status == "running")
+                    .values(progress_stage=str(stage)[:64], progress_percent=self.percent)).rowcount
+        except Exception as exc:
+            if not is_transient(exc):
+                raise
+            log.warning("progress of plan %s not written (database: %s)", self.plan_id, exc)
+            return
+        if not changed:
+            raise PlanGone(self.plan_id)
+
+
+def jsonable(value):
+    """The planner's dicts as plain JSON (numpy scalars become Python numbers)."""
+    return json.loads(json.dumps(value, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
+
+
+def export_formats(params: dict) -> list[str]:
+    """Every registered export, those needing a geographic origin only when the params carry one."""
+    from planner_core.exports import FORMATS
+
+    has_origin = params.get("origin") is not None
+    return [name for name, exporter in FORMATS.items() if has_origin or not exporter.needs_origin]
+
+
+@app.task(name=PLAN_TASK, bind=True, Request=PlanRequest, acks_late=True, reject_on_worker_lost=True,
+          max_retries=MAX_DB_RETRIES)
+def run_plan(self, plan_id: str) -> str:
+    try:
+        return _run(plan_id)
+    except Exception as exc:
+        if not is_transient(exc):
+            raise
+        if self.request.retries >= MAX_DB_RETRIES:
+            log.error("plan %s: database still failing after %d retries: %s", plan_id, MAX_DB_RETRIES, exc)
+            try:
+                mark_failed(plan_id, error_doc("database_unavailable",
+                                               f"the database failed during planning: {exc.__class__.__name__}"))
+            finally:
+                raise
+        log.warning("plan %s: transient database error, retrying: %s", plan_id, exc)
+        raise self.retry(exc=exc, countdown=min(2 ** self.request.retries, 30))
+
+
+def _run(plan_id: str) -> str:
+    db = database()
+    with db.write() as s:
+        row = s.execute(select(PlanRow).where(PlanRow.id == plan_id).with_for_update()).scalar_one_or_none()
+        if row is None or row.status == "canceled":
+            log.info("plan %s is gone or canceled: nothing to do", plan_id)
+            return "gone"
+        if row.attempts >= settings.plan_max_attempts:
+            # every earlier delivery died without finishing (worker killed, out of memory)
+            row.status, row.finished_at = "failed", utcnow()
+            row.error = error_doc("worker_lost", f"the worker running this plan stopped {row.attempts} times "
+                                  "without finishing (killed or out of memory)", attempts=row.attempts)
+            return "failed"
+        row.status, row.started_at, row.finished_at, row.error = "running", utcnow(), None, None
+        row.progress_stage, row.progress_percent = "starting", 0.0
+        row.attempts += 1
+        params = dict(row.params)
+        mesh = s.execute(select(MeshRow.content, MeshRow.filename).where(MeshRow.plan_id == plan_id)).one()
+
+    progress = ProgressWriter(plan_id, settings.progress_interval_s)
+    try:
+        started = time.perf_counter()
+        result = planner_core.plan(mesh.content, params, progress=progress, filename=mesh.filename)
+        planner_seconds = time.perf_counter() - started
+        document = jsonable(result.to_json())
+        stats = jsonable(result.stats)
+        from planner_core.exports import render_exports
+
+        exports = render_exports(document, export_formats(params))
+    except PlanGone:
+        log.info("plan %s was canceled while running", plan_id)
+        return "canceled"
+    except SoftTimeLimitExceeded:
+        limit = settings.plan_soft_time_limit_s
+        mark_failed(plan_id, error_doc("time_limit_exceeded",
+                                       f"planning took longer than the time limit of {limit:g} s", limit_s=limit))
+        return "failed"
+    except PlannerError as exc:
+        mark_failed(plan_id, exc.to_dict())
+        return "failed"
+    except Exception as exc:
+        if is_transient(exc):
+            raise
+        log.exception("plan %s: the planner raised an unexpected error", plan_id)
+        mark_failed(plan_id, error_doc("internal_error",
+                                       f"the planner raised an unexpected error: {exc.__class__.__name__}: {exc}"[:500]))
+        return "failed"
+
+    # the document, stats, every export and the status in one transaction
+    with db.write() as s:
+        status = s.execute(select(PlanRow.status).where(PlanRow.id == plan_id).with_for_update()).scalar_one_or_none()
+        if status != "running":
+            log.info("plan %s was canceled before its result was stored", plan_id)
+            return "canceled"
+        s.execute(delete(ExportRow).where(ExportRow.plan_id == plan_id))
+        s.execute(delete(ResultRow).where(ResultRow.plan_id == plan_id))
+        s.add(ResultRow(plan_id=plan_id, document=document, stats=stats, planner_seconds=planner_seconds))
+        for name, export in exports.items():
+            s.add(ExportRow(plan_id=plan_id, format=name, media_type=export.media_type, filename=export.filename,
+                            size_bytes=len(export.content), content=export.content))
+        s.execute(update(PlanRow).where(PlanRow.id == plan_id).values(
+            status="succeeded", finished_at=utcnow(), progress_stage="done", progress_percent=100.0, error=None))
+    log.info("plan %s succeeded in %.2f s (planner)", plan_id, planner_seconds)
+    return "succeeded"
