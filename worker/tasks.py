@@ -93,12 +93,18 @@ def jsonable(value):
     return json.loads(json.dumps(value, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
 
 
-def export_formats(params: dict) -> list[str]:
-    """Every registered export, those needing a geographic origin only when the params carry one."""
-    from planner_core.exports import FORMATS
+def render_all_exports(document: dict) -> dict:
+    """Every export the registry can make of this plan; one that cannot (e.g. it needs an origin the
+    params lack) is left out rather than failing the plan."""
+    from planner_core.exports import FORMATS, render_exports
 
-    has_origin = params.get("origin") is not None
-    return [name for name, exporter in FORMATS.items() if has_origin or not exporter.needs_origin]
+    exports = {}
+    for name in FORMATS:
+        try:
+            exports.update(render_exports(document, [name]))
+        except PlannerError as exc:
+            log.info("export %s left out: %s", name, exc.message)
+    return exports
 
 
 @app.task(name=PLAN_TASK, bind=True, Request=PlanRequest, acks_late=True, reject_on_worker_lost=True,
@@ -146,9 +152,7 @@ def _run(plan_id: str) -> str:
         planner_seconds = time.perf_counter() - started
         document = jsonable(result.to_json())
         stats = jsonable(result.stats)
-        from planner_core.exports import render_exports
-
-        exports = render_exports(document, export_formats(params))
+        exports = render_all_exports(document)
     except PlanGone:
         log.info("plan %s was canceled while running", plan_id)
         return "canceled"
