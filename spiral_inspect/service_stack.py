@@ -55,7 +55,9 @@ class ServiceStack:
         if done.returncode:
             raise RuntimeError(f"migrate failed:\n{done.stdout}\n{done.stderr}")
 
-    def start(self, timeout: float = 60) -> "ServiceStack":
+    def start(self, timeout: float = 60, ready_path: str = "/ready") -> "ServiceStack":
+        """Migrate, start the workers and the API; wait until `ready_path` answers 200 and the workers are up."""
+        self.ready_path = ready_path
         self.migrate()
         for i in range(self.n_workers):
             self.add_worker()
@@ -76,7 +78,7 @@ class ServiceStack:
         if self.api.poll() is not None:
             raise RuntimeError(f"the API exited with {self.api.returncode}:\n{self.log('api')}")
         try:
-            return httpx.get(self.url + "/ready", timeout=2).status_code == 200
+            return httpx.get(self.url + self.ready_path, timeout=2).status_code == 200
         except httpx.HTTPError:
             return False
 

@@ -1,0 +1,112 @@
+"""Job behaviour with real workers: cancel by DELETE, worker crashes, time limits, a dead broker."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+import uuid
+
+import httpx
+import psycopg
+import pytest
+
+from spiral_inspect.service_stack import ServiceStack, free_port, wait_for_status
+
+from .conftest import PG_ADMIN, RUN, assert_error, mesh_path, post_mesh, start_stack
+
+
+def wait_running(client: httpx.Client, plan_id: str) -> dict:
+    return wait_for_status(client, plan_id, statuses=("running", "succeeded", "failed"), interval=0.02)
+
+
+def pool_children(worker: subprocess.Popen) -> list[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(worker.pid)], capture_output=True, text=True).stdout
+    return [int(p) for p in out.split()]
+
+
+def test_delete_cancels_a_running_plan(distributed, api):
+    plan_id = post_mesh(api, mesh_path("fg_water_tower.stl")).json()["id"]   # ~4 s of planning
+    assert wait_running(api, plan_id)["status"] == "running"
+    assert api.delete(f"/plans/{plan_id}").status_code == 204
+    assert_error(api.get(f"/plans/{plan_id}"), 404, "plan_not_found")
+    deadline = time.monotonic() + 60
+    while f"plan {plan_id} was canceled" not in distributed.log("worker0"):
+        assert time.monotonic() < deadline, distributed.log("worker0")[-3000:]
+        time.sleep(0.1)
+    # the worker goes on with the next plan, and nothing of the deleted one came back
+    after = post_mesh(api, mesh_path("eth_hoa_hakanaia.stl")).json()["id"]
+    assert wait_for_status(api, after)["status"] == "succeeded"
+    assert_error(api.get(f"/plans/{plan_id}"), 404, "plan_not_found")
+
+
+def test_a_killed_worker_process_hands_the_plan_back(distributed, api):
+    """acks_late + reject_on_worker_lost: the plan is redelivered and planned again."""
+    plan_id = post_mesh(api, mesh_path("fg_water_tower.stl")).json()["id"]
+    assert wait_running(api, plan_id)["status"] == "running"
+    children = pool_children(distributed.workers[0])
+    assert children
+    for pid in children:
+        os.kill(pid, signal.SIGKILL)
+    done = wait_for_status(api, plan_id)
+    assert done["status"] == "succeeded", done
+    assert done["error"] is None
+
+
+def test_soft_time_limit_ends_in_failed(tmp_path):
+    stack = start_stack("limits", {"DATABASE_URL": f"sqlite:///{tmp_path}/l.sqlite3",
+                                   "BROKER_URL": f"filesystem://{tmp_path}/broker",
+                                   "PLAN_SOFT_TIME_LIMIT_S": "0.3", "PLAN_HARD_TIME_LIMIT_S": "60"}, tmp_path)
+    try:
+        with httpx.Client(base_url=stack.url, timeout=30) as client:
+            plan_id = post_mesh(client, mesh_path("fg_water_tower.stl")).json()["id"]    # ~4 s of planning
+            done = wait_for_status(client, plan_id)
+            assert done["status"] == "failed", done
+            assert done["error"] == {"code": "time_limit_exceeded", "details": {"limit_s": 0.3},
+                                     "message": "planning took longer than the time limit of 0.3 s"}
+            # the worker goes on with the next plan (which may or may not beat the limit: the pool
+            # checks limits about once a second)
+            after = post_mesh(client, mesh_path("eth_hoa_hakanaia.stl")).json()["id"]
+            assert wait_for_status(client, after)["status"] in ("succeeded", "failed")
+    finally:
+        stack.stop()
+
+
+def test_broker_down(tmp_path, pg_database):
+    """Redis unreachable: /ready says so, POST answers 503 and stores nothing, reads still work."""
+    stack = ServiceStack({"DATABASE_URL": pg_database, "BROKER_URL": f"redis://127.0.0.1:{free_port()}/0"},
+                         tmp_path, workers=0, name="nobroker")
+    try:
+        stack.start(ready_path="/health")
+        with httpx.Client(base_url=stack.url, timeout=30) as client:
+            ready = assert_error(client.get("/ready"), 503, "not_ready")
+            assert ready["details"]["database"] == "ok" and ready["details"]["broker"].startswith("unavailable")
+            before = client.get("/plans", params={"limit": 100}).json()["items"]
+            assert_error(post_mesh(client, mesh_path("eth_hoa_hakanaia.stl")), 503, "broker_unavailable")
+            assert client.get("/plans", params={"limit": 100}).json()["items"] == before
+    finally:
+        stack.stop()
+
+
+def test_database_down(tmp_path, redis_url):
+    """PostgreSQL gone after start: 503 database_unavailable with the one error shape, no traceback."""
+    name = f"svc_down_{RUN}"
+    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    stack = ServiceStack({"DATABASE_URL": f"postgresql://postgres@127.0.0.1:5432/{name}", "BROKER_URL": redis_url},
+                         tmp_path, workers=0, name="nodb")
+    try:
+        stack.start()
+        with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+            conn.execute(f'DROP DATABASE "{name}" WITH (FORCE)')
+        with httpx.Client(base_url=stack.url, timeout=30) as client:
+            assert_error(client.get("/plans"), 503, "database_unavailable")
+            assert_error(client.get(f"/plans/{uuid.uuid4()}"), 503, "database_unavailable")
+            ready = assert_error(client.get("/ready"), 503, "not_ready")
+            assert ready["details"]["database"].startswith("unavailable") and ready["details"]["broker"] == "ok"
+            assert client.get("/health").status_code == 200
+    finally:
+        stack.stop()
+        with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
