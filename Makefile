@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install run plan test bench system-deps clean
+.PHONY: install run plan test bench bench-service system-deps clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,13 +22,19 @@ system-deps:
 plan: install
 	$(VENV)/bin/spiral-inspect plan samples/tower_two_arms.stl -o out
 
-run: plan
+# the planning service: API on 127.0.0.1:8000 plus one worker, embedded default (see README, Service)
+run: install
+	bash scripts/run-service.sh
 
 test: install system-deps
 	$(PY) -m pytest -q
 
 bench: install
 	$(PY) -m bench.run_planner
+
+# service overhead, GET latency under load, plans per minute (starts its own stacks; needs Postgres + Redis)
+bench-service: install system-deps
+	$(PY) -m bench.service_bench
 
 clean:
 	rm -rf out .pytest_cache

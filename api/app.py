@@ -15,7 +15,7 @@ from fastapi import Depends, FastAPI, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 from pydantic import ValidationError
-from sqlalchemy import and_, delete, or_, select
+from sqlalchemy import and_, bindparam, delete, or_, select
 from sqlalchemy.exc import IntegrityError
 
 from planner_core import SCHEMA, InputError, MeshError, PlanParams, load_mesh
@@ -124,26 +124,29 @@ def plan_resource(plan: PlanRow, mesh: MeshRow, stats: dict | None, formats: lis
     }
 
 
-# mesh columns without the content: listing and polling never read the stored file
-MESH_INFO = (MeshRow.plan_id, MeshRow.filename, MeshRow.size_bytes, MeshRow.sha256, MeshRow.triangles)
+# the columns a plan resource shows: plain rows (no ORM objects) and never the stored mesh or document,
+# since polling is the hot path
+RESOURCE_COLUMNS = (PlanRow.id, PlanRow.status, PlanRow.progress_stage, PlanRow.progress_percent, PlanRow.created_at,
+                    PlanRow.started_at, PlanRow.finished_at, PlanRow.params, PlanRow.error, MeshRow.filename,
+                    MeshRow.size_bytes, MeshRow.sha256, MeshRow.triangles, ResultRow.stats)
 
 
-def load_resources(session, where, order=None, limit: int | None = None) -> list[dict]:
-    """Plan resources matching `where`, joined with their mesh record, result stats and export formats."""
-    query = (select(PlanRow, *MESH_INFO, ResultRow.stats).join(MeshRow, MeshRow.plan_id == PlanRow.id)
-             .outerjoin(ResultRow, ResultRow.plan_id == PlanRow.id).where(*where))
-    if order is not None:
-        query = query.order_by(*order)
-    if limit is not None:
-        query = query.limit(limit)
-    rows = session.execute(query).all()
-    done = [r[0].id for r in rows if r[0].status == "succeeded"]
+RESOURCES = (select(*RESOURCE_COLUMNS).join(MeshRow, MeshRow.plan_id == PlanRow.id)
+             .outerjoin(ResultRow, ResultRow.plan_id == PlanRow.id))
+# built once: polling one plan is the hot path, and building a statement costs more than running it
+ONE_RESOURCE = RESOURCES.where(PlanRow.id == bindparam("plan_id"), PlanRow.owner == bindparam("owner"))
+EXPORT_FORMATS = select(ExportRow.plan_id, ExportRow.format).where(ExportRow.plan_id.in_(bindparam("ids", expanding=True)))
+
+
+def load_resources(conn, query, **params) -> list[dict]:
+    """Plan resources of `query` (RESOURCES refined), with the export formats of those that succeeded."""
+    rows = conn.execute(query, params).all()
+    done = [r.id for r in rows if r.status == "succeeded"]
     formats: dict[str, list[str]] = {}
     if done:
-        for plan_id, fmt in session.execute(select(ExportRow.plan_id, ExportRow.format)
-                                            .where(ExportRow.plan_id.in_(done))):
+        for plan_id, fmt in conn.execute(EXPORT_FORMATS, {"ids": done}):
             formats.setdefault(plan_id, []).append(fmt)
-    return [plan_resource(r[0], r, r.stats, formats.get(r[0].id, [])) for r in rows]
+    return [plan_resource(r, r, r.stats, formats.get(r.id, [])) for r in rows]
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -174,7 +177,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     def db() -> Database:
         return app.state.db
 
-    def owner(request: Request) -> str:
+    async def owner(request: Request) -> str:    # async: no threadpool hop on every request
         """The caller's owner name: from an API key when keys are configured, else anonymous."""
         if not key_owners:
             return ANONYMOUS
@@ -188,7 +191,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return key_owners[key]
 
     def get_one(session, plan_id: str, who: str) -> dict:
-        found = load_resources(session, [PlanRow.id == plan_id, PlanRow.owner == who])
+        found = load_resources(session, ONE_RESOURCE, plan_id=plan_id, owner=who)
         if not found:
             raise ApiError(404, "plan_not_found", f"no plan {plan_id}", {"id": plan_id})
         return found[0]
@@ -299,8 +302,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     def get_export(plan_id: str, export_format: str, who: str = Depends(owner)):
         with db().read() as s:
             require_succeeded(s, plan_id, who)
-            row = s.execute(select(ExportRow).where(ExportRow.plan_id == plan_id,
-                                                    ExportRow.format == export_format)).scalar()
+            row = s.execute(select(ExportRow.content, ExportRow.media_type, ExportRow.filename)
+                            .where(ExportRow.plan_id == plan_id, ExportRow.format == export_format)).first()
             if row is None:
                 stored = list(s.execute(select(ExportRow.format).where(ExportRow.plan_id == plan_id)).scalars())
                 raise ApiError(404, "export_not_found",
@@ -326,7 +329,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             created, last_id = decode_cursor(cursor)
             where.append(or_(PlanRow.created_at < created, and_(PlanRow.created_at == created, PlanRow.id < last_id)))
         with db().read() as s:
-            items = load_resources(s, where, order=(PlanRow.created_at.desc(), PlanRow.id.desc()), limit=limit + 1)
+            query = RESOURCES.where(*where).order_by(PlanRow.created_at.desc(), PlanRow.id.desc()).limit(limit + 1)
+            items = load_resources(s, query)
         next_cursor = None
         if len(items) > limit:
             items = items[:limit]

@@ -29,7 +29,7 @@ def free_port() -> int:
 class ServiceStack:
     """One API process and `workers` worker processes sharing `env` (DATABASE_URL, BROKER_URL, ...)."""
 
-    def __init__(self, env: dict[str, str], logdir: Path, workers: int = 1, name: str = "stack"):
+    def __init__(self, env: dict[str, str], logdir: Path, workers: int = 1, name: str = "stack", api_workers: int = 1):
         self.env = {**os.environ, **env, "PYTHONUNBUFFERED": "1"}
         self.env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))
         self.logdir = Path(logdir)
@@ -40,6 +40,7 @@ class ServiceStack:
         self.api: subprocess.Popen | None = None
         self.workers: list[subprocess.Popen] = []
         self.n_workers = workers
+        self.api_workers = api_workers
 
     def run_cli(self, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
         return subprocess.run([*CLI, *args], env=self.env, cwd=REPO, capture_output=True, text=True, timeout=timeout)
@@ -61,7 +62,8 @@ class ServiceStack:
         self.migrate()
         for i in range(self.n_workers):
             self.add_worker()
-        self.api = self._spawn("api", "serve", "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning")
+        self.api = self._spawn("api", "serve", "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning",
+                               "--workers", str(self.api_workers))
         deadline = time.monotonic() + timeout
         self._wait(lambda: self._ready(), deadline, "the API to answer /ready")
         for i in range(len(self.workers)):
