@@ -87,32 +87,45 @@ def overhead(kind: str, workdir: Path, runs: int) -> dict:
             "overhead_max": max(over)}
 
 
-async def _get_load(url: str, path: str, clients: int, per_client: int) -> list[float]:
+async def _poll(host: str, port: int, path: str, clients: int, per_client: int, interval: float) -> list[float]:
+    """`clients` keep-alive connections, each GETting `path` `per_client` times, `interval` s apart
+    (0: closed loop). A bare HTTP/1.1 client, so the client's own cost stays small next to the server's."""
+    request = f"GET {path} HTTP/1.1\r\nHost: {host}\r\n\r\n".encode()
     latencies: list[float] = []
-    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
-    async with httpx.AsyncClient(base_url=url, limits=limits, timeout=30) as client:
-        async def one_client():
-            for _ in range(per_client):
-                t = time.perf_counter()
-                r = await client.get(path)
-                latencies.append(time.perf_counter() - t)
-                r.raise_for_status()
 
-        await asyncio.gather(*(one_client() for _ in range(clients)))
+    async def one_client(offset: float):
+        await asyncio.sleep(offset)         # spread the clients over one interval
+        reader, writer = await asyncio.open_connection(host, port)
+        for _ in range(per_client):
+            started = time.perf_counter()
+            writer.write(request)
+            head = await reader.readuntil(b"\r\n\r\n")
+            status = int(head.split(b" ", 2)[1])
+            length = int(next(line.split(b":", 1)[1] for line in head.split(b"\r\n")
+                              if line.lower().startswith(b"content-length:")))
+            await reader.readexactly(length)
+            latencies.append(time.perf_counter() - started)
+            assert status == 200, status
+            if interval:
+                await asyncio.sleep(max(0.0, interval - (time.perf_counter() - started)))
+        writer.close()
+
+    await asyncio.gather(*(one_client(interval * i / clients) for i in range(clients)))
     return latencies
 
 
-def get_latency(kind: str, workdir: Path, clients: int, per_client: int, api_workers: int) -> dict:
+def get_latency(kind: str, workdir: Path, clients: int, per_client: int, api_workers: int, interval: float) -> dict:
     with Deployment(kind, workdir, api_workers=api_workers) as stack, \
             httpx.Client(base_url=stack.url, timeout=60) as client:
         plan_id = post(client, MESHES / "eth_hoa_hakanaia.stl")
         wait_for_status(client, plan_id)
-        asyncio.run(_get_load(stack.url, f"/plans/{plan_id}", clients, 5))       # warm the connections
+        path = f"/plans/{plan_id}"
+        asyncio.run(_poll("127.0.0.1", stack.port, path, clients, 3, 0))      # warm up
         started = time.perf_counter()
-        lat = sorted(asyncio.run(_get_load(stack.url, f"/plans/{plan_id}", clients, per_client)))
+        lat = asyncio.run(_poll("127.0.0.1", stack.port, path, clients, per_client, interval))
         wall = time.perf_counter() - started
     q = statistics.quantiles(lat, n=100)
-    return {"kind": kind, "api_workers": api_workers, "requests": len(lat), "clients": clients,
+    return {"kind": kind, "api_workers": api_workers, "requests": len(lat), "clients": clients, "interval": interval,
             "p50_ms": q[49] * 1000, "p99_ms": q[98] * 1000, "rps": len(lat) / wall}
 
 
@@ -133,7 +146,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=5, help="timed plans per deployment for the overhead")
     parser.add_argument("--clients", type=int, default=100)
-    parser.add_argument("--per-client", type=int, default=20, help="GETs per client")
+    parser.add_argument("--per-client", type=int, default=50, help="GETs per client")
+    parser.add_argument("--poll-interval", type=float, default=0.25, help="seconds between a polling client's GETs")
     parser.add_argument("--plans", type=int, default=12, help="plans submitted for the throughput figure")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
@@ -141,7 +155,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="svc-bench-") as tmp:
         workdir = Path(tmp)
         over = [overhead(kind, workdir, args.runs) for kind in ("embedded", "distributed")]
-        lat = [get_latency(kind, workdir, args.clients, args.per_client, w)
+        lat = [get_latency(kind, workdir, args.clients, args.per_client, w, interval)
+               for interval in (0.0, args.poll_interval)
                for kind, w in (("distributed", 1), ("distributed", 2), ("embedded", 1))]
         tput = [throughput("distributed", workdir, w, args.plans) for w in (1, 2)]
 
@@ -158,9 +173,13 @@ def main(argv=None) -> int:
         *(f"| {o['kind']} | {o['runs']} | {o['total_median']:.3f} s | {o['planner_median']:.3f} s | "
           f"**{o['overhead_median']:.3f} s** | {o['overhead_max']:.3f} s |" for o in over), "",
         f"## GET /plans/<id> under {args.clients} concurrent clients (target p99 <= 50 ms)", "",
-        "Closed loop: each client sends its next GET when the last one answered; client and server share the CPUs.", "",
-        "| deployment | uvicorn workers | requests | p50 | p99 | requests/s |", "|---|---|---|---|---|---|",
-        *(f"| {r['kind']} | {r['api_workers']} | {r['requests']} | {r['p50_ms']:.1f} ms | **{r['p99_ms']:.1f} ms** | "
+        f"Each client holds one keep-alive connection and sends {args.per_client} GETs of a succeeded plan. "
+        "*Closed loop*: the next GET as soon as the last answered (the server saturated: latency is then "
+        "clients / throughput, Little's law). *Polling*: one GET every "
+        f"{args.poll_interval:g} s per client, as a client waiting for its plan would. Client and server share the CPUs.", "",
+        "| load | deployment | uvicorn workers | requests | p50 | p99 | requests/s |", "|---|---|---|---|---|---|---|",
+        *(f"| {'closed loop' if not r['interval'] else 'polling every %g s' % r['interval']} | {r['kind']} | "
+          f"{r['api_workers']} | {r['requests']} | {r['p50_ms']:.1f} ms | **{r['p99_ms']:.1f} ms** | "
           f"{r['rps']:.0f} |" for r in lat), "",
         "## Plans per minute (eth_hoa_hakanaia, Redis + PostgreSQL)", "",
         "| workers | plans | wall time | plans/minute |", "|---|---|---|---|",

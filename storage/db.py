@@ -60,6 +60,8 @@ class Database:
         self.engine = make_engine(database_url)
         self.is_sqlite = self.engine.dialect.name == "sqlite"
         self._write = sessionmaker(self.engine.execution_options(sqlite_write=True), expire_on_commit=False)
+        # reads run each statement on its own (no BEGIN/ROLLBACK round trips on PostgreSQL)
+        self._reader = self.engine if self.is_sqlite else self.engine.execution_options(isolation_level="AUTOCOMMIT")
 
     @contextmanager
     def write(self) -> Iterator[Session]:
@@ -69,7 +71,7 @@ class Database:
     @contextmanager
     def read(self) -> Iterator[Connection]:
         """A plain connection for reads (the ORM session's bookkeeping costs more than the query)."""
-        with self.engine.connect() as conn:
+        with self._reader.connect() as conn:
             yield conn
 
     def ping(self) -> None:
