@@ -132,7 +132,7 @@ def _run(plan_id: str) -> str:
         if row is None or row.status == "canceled":
             log.info("plan %s is gone or canceled: nothing to do", plan_id)
             return "gone"
-        if row.attempts >= settings.plan_max_attempts:
+        if row.status == "running" and row.attempts >= settings.plan_max_attempts:
             # every earlier delivery died without finishing (worker killed, out of memory)
             row.status, row.finished_at = "failed", utcnow()
             row.error = error_doc("worker_lost", f"the worker running this plan stopped {row.attempts} times "
