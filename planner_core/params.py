@@ -43,6 +43,7 @@ class PlanParams(BaseModel):
     max_triangles: int = Field(2_000_000, ge=1, le=20_000_000, description="Largest mesh accepted, triangles.")
     ground_z: float | None = Field(None, description="Ground height in the mesh frame, metres; default the mesh's lowest point. Nothing is flown below ground_z + safe_distance.")
     gap_fill_time_s: float = Field(10.0, ge=0, le=3600, description="Time budget for densifying and gap filling, seconds.")
+    detour_time_s: float = Field(15.0, ge=0, le=3600, description="Time budget for searching detours around the structure, seconds.")
     # --- geo-referencing and missions (issue 4)
     origin: Origin | None = Field(None, description="WGS84 place of the mesh frame's (0, 0, 0); needed by the geo-referenced waypoint files.")
     heading_deg: float = Field(0.0, ge=-360, le=360, description="Compass bearing of the mesh +y axis, degrees (0 = north, clockwise).")
