@@ -75,16 +75,3 @@ def run_migrate(args) -> int:
     print(f"spiral-inspect: database {safe_url(url)} is at schema revision {args.revision}")
     return 0
 
-
-def main(argv: list[str] | None = None) -> int:
-    """Only the service commands (`python -m spiral_inspect.service_cmd serve`), without the planner CLI."""
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="spiral-inspect")
-    register(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -17,7 +17,7 @@ from pathlib import Path
 import httpx
 
 REPO = Path(__file__).resolve().parents[1]
-CLI = [sys.executable, "-m", "spiral_inspect.service_cmd"]
+CLI = [sys.executable, "-m", "spiral_inspect.cli"]
 
 
 def free_port() -> int:
