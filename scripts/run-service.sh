@@ -12,7 +12,9 @@ URL="http://$HOST:$PORT"
 "$BIN/spiral-inspect" worker --log-level warning &
 worker=$!
 # the worker goes when the API stops (Ctrl-C)
-trap 'kill "$worker" 2>/dev/null || true; wait "$worker" 2>/dev/null || true' EXIT INT TERM
+stop_worker() { kill "$worker" 2>/dev/null || true; wait "$worker" 2>/dev/null || true; }
+trap stop_worker EXIT
+trap 'exit 130' INT TERM
 cat <<MSG
 
 spiral-inspect service on $URL (API docs: $URL/docs, OpenAPI: $URL/openapi.json); Ctrl-C stops it.

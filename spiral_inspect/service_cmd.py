@@ -66,12 +66,14 @@ def run_worker(args) -> int:
 
 
 def run_migrate(args) -> int:
-    from storage import get_settings
+    from storage import Database, get_settings
     from storage.db import safe_url
     from storage.migrate import upgrade
 
     url = get_settings().database_url
     upgrade(url, args.revision)
-    print(f"spiral-inspect: database {safe_url(url)} is at schema revision {args.revision}")
+    db = Database(url)
+    print(f"spiral-inspect: database {safe_url(url)} is at schema revision {db.schema_revision()}")
+    db.dispose()
     return 0
 
