@@ -142,6 +142,10 @@ def throughput(kind: str, workdir: Path, workers: int, plans: int) -> dict:
     return {"kind": kind, "workers": workers, "plans": plans, "seconds": wall, "per_minute": plans * 60 / wall}
 
 
+def yes(ok: bool) -> str:
+    return "yes" if ok else "**no**"
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=5, help="timed plans per deployment for the overhead")
@@ -160,27 +164,30 @@ def main(argv=None) -> int:
                for kind, w in (("distributed", 1), ("distributed", 2), ("embedded", 1))]
         tput = [throughput("distributed", workdir, w, args.plans) for w in (1, 2)]
 
-    command = "make bench-service  # = .venv/bin/python -m bench.service_bench " + " ".join(argv or sys.argv[1:])
+    extra = " ".join(argv if argv is not None else sys.argv[1:])
+    command = f"`make bench-service` (= `.venv/bin/python -m bench.service_bench{' ' + extra if extra else ''}`)"
     lines = [
         "# Planning service benchmark", "",
-        f"Produced by `{command.strip()}` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+        f"Produced by {command} on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
         f"{os.cpu_count()} CPUs, Python {sys.version.split()[0]}; API, workers, PostgreSQL and Redis on this machine "
         "(loopback).", "",
         "## Service overhead: POST -> succeeded minus the planner's own time (eth_bigben, target <= 0.3 s)", "",
         "Polled every 5 ms; the planner's time is its stats.timings.total. Median of the timed runs after a warm-up plan.", "",
-        "| deployment | runs | POST->succeeded | planner | overhead (median) | overhead (max) |",
-        "|---|---|---|---|---|---|",
+        "| deployment | runs | POST->succeeded | planner | overhead (median) | overhead (max) | target met |",
+        "|---|---|---|---|---|---|---|",
         *(f"| {o['kind']} | {o['runs']} | {o['total_median']:.3f} s | {o['planner_median']:.3f} s | "
-          f"**{o['overhead_median']:.3f} s** | {o['overhead_max']:.3f} s |" for o in over), "",
+          f"**{o['overhead_median']:.3f} s** | {o['overhead_max']:.3f} s | {yes(o['overhead_max'] <= 0.3)} |"
+          for o in over), "",
         f"## GET /plans/<id> under {args.clients} concurrent clients (target p99 <= 50 ms)", "",
         f"Each client holds one keep-alive connection and sends {args.per_client} GETs of a succeeded plan. "
         "*Closed loop*: the next GET as soon as the last answered (the server saturated: latency is then "
         "clients / throughput, Little's law). *Polling*: one GET every "
         f"{args.poll_interval:g} s per client, as a client waiting for its plan would. Client and server share the CPUs.", "",
-        "| load | deployment | uvicorn workers | requests | p50 | p99 | requests/s |", "|---|---|---|---|---|---|---|",
+        "| load | deployment | uvicorn workers | requests | p50 | p99 | requests/s | target met |",
+        "|---|---|---|---|---|---|---|---|",
         *(f"| {'closed loop' if not r['interval'] else 'polling every %g s' % r['interval']} | {r['kind']} | "
           f"{r['api_workers']} | {r['requests']} | {r['p50_ms']:.1f} ms | **{r['p99_ms']:.1f} ms** | "
-          f"{r['rps']:.0f} |" for r in lat), "",
+          f"{r['rps']:.0f} | {yes(r['p99_ms'] <= 50)} |" for r in lat), "",
         "## Plans per minute (eth_hoa_hakanaia, Redis + PostgreSQL)", "",
         "| workers | plans | wall time | plans/minute |", "|---|---|---|---|",
         *(f"| {t['workers']} | {t['plans']} | {t['seconds']:.1f} s | **{t['per_minute']:.1f}** |" for t in tput), "",
