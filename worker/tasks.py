@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import json
 import logging
-import subprocess
-import sys
 import time
 
 from billiard.exceptions import SoftTimeLimitExceeded
@@ -50,11 +48,14 @@ class PlanRequest(Request):
 
     def on_timeout(self, soft, timeout):
         super().on_timeout(soft, timeout)
-        if not soft and self.args:
-            # the pool calls this from a thread while it forks a new child: database work here could
-            # leave the child a lock held forever, so a separate process records the failure
-            subprocess.Popen([sys.executable, "-m", "worker.tasks", "hard-timeout", str(self.args[0]), f"{timeout:g}"],
-                             stdin=subprocess.DEVNULL, start_new_session=True)
+        if soft or not self.args:
+            return
+        try:
+            mark_failed(self.args[0], error_doc(
+                "time_limit_exceeded", f"planning was stopped after the hard time limit of {timeout:g} s",
+                limit_s=timeout))
+        except Exception:      # the parent must outlive a database outage
+            log.exception("could not mark plan %s failed after its hard time limit", self.args[0])
 
 
 class ProgressWriter:
@@ -188,12 +189,3 @@ def _run(plan_id: str) -> str:
     log.info("plan %s succeeded in %.2f s (planner)", plan_id, planner_seconds)
     return "succeeded"
 
-
-def _record_hard_timeout(plan_id: str, timeout: float) -> None:
-    mark_failed(plan_id, error_doc("time_limit_exceeded",
-                                   f"planning was stopped after the hard time limit of {timeout:g} s", limit_s=timeout))
-
-
-if __name__ == "__main__":      # python -m worker.tasks hard-timeout <plan id> <seconds>
-    if len(sys.argv) == 4 and sys.argv[1] == "hard-timeout":
-        _record_hard_timeout(sys.argv[2], float(sys.argv[3]))

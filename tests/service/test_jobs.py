@@ -10,11 +10,14 @@ import uuid
 
 import httpx
 import psycopg
-import pytest
+import redis
 
 from spiral_inspect.service_stack import ServiceStack, free_port, wait_for_status
 
-from .conftest import PG_ADMIN, RUN, assert_error, mesh_path, post_mesh, start_stack
+from .conftest import PG_ADMIN, RUN, TEST_SETTINGS, assert_error, mesh_path, post_mesh, start_stack
+
+# a plan that runs for seconds (about 6 s here), so the tests can act while it is running
+LONG = "osrf_water_tower.stl"
 
 
 def wait_running(client: httpx.Client, plan_id: str) -> dict:
@@ -27,7 +30,7 @@ def pool_children(worker: subprocess.Popen) -> list[int]:
 
 
 def test_delete_cancels_a_running_plan(distributed, api):
-    plan_id = post_mesh(api, mesh_path("fg_water_tower.stl")).json()["id"]   # ~4 s of planning
+    plan_id = post_mesh(api, mesh_path(LONG)).json()["id"]
     assert wait_running(api, plan_id)["status"] == "running"
     assert api.delete(f"/plans/{plan_id}").status_code == 204
     assert_error(api.get(f"/plans/{plan_id}"), 404, "plan_not_found")
@@ -43,7 +46,7 @@ def test_delete_cancels_a_running_plan(distributed, api):
 
 def test_a_killed_worker_process_hands_the_plan_back(distributed, api):
     """acks_late + reject_on_worker_lost: the plan is redelivered and planned again."""
-    plan_id = post_mesh(api, mesh_path("fg_water_tower.stl")).json()["id"]
+    plan_id = post_mesh(api, mesh_path(LONG)).json()["id"]
     assert wait_running(api, plan_id)["status"] == "running"
     children = pool_children(distributed.workers[0])
     assert children
@@ -60,7 +63,7 @@ def test_soft_time_limit_ends_in_failed(tmp_path):
                                    "PLAN_SOFT_TIME_LIMIT_S": "0.3", "PLAN_HARD_TIME_LIMIT_S": "60"}, tmp_path)
     try:
         with httpx.Client(base_url=stack.url, timeout=30) as client:
-            plan_id = post_mesh(client, mesh_path("fg_water_tower.stl")).json()["id"]    # ~4 s of planning
+            plan_id = post_mesh(client, mesh_path(LONG)).json()["id"]
             done = wait_for_status(client, plan_id)
             assert done["status"] == "failed", done
             assert done["error"] == {"code": "time_limit_exceeded", "details": {"limit_s": 0.3},
@@ -110,3 +113,49 @@ def test_database_down(tmp_path, redis_url):
         stack.stop()
         with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
             conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+def start_redis(port: int, logdir) -> subprocess.Popen:
+    proc = subprocess.Popen(["redis-server", "--port", str(port), "--bind", "127.0.0.1", "--save", "",
+                             "--appendonly", "no"], stdout=open(logdir / f"redis-{port}.log", "w"),
+                            stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + 10
+    while True:
+        try:
+            redis.Redis(port=port, socket_connect_timeout=1).ping()
+            return proc
+        except redis.ConnectionError:
+            assert time.monotonic() < deadline and proc.poll() is None, "private redis-server did not start"
+            time.sleep(0.05)
+
+
+def test_a_broker_outage_mid_plan(tmp_path):
+    """A Redis of this test's own goes away while a plan runs: the plan is still stored, the API
+    refuses new plans with 503, and when Redis is back the worker takes plans again."""
+    port = free_port()
+    broker = start_redis(port, tmp_path)
+    stack = ServiceStack({**TEST_SETTINGS, "DATABASE_URL": f"sqlite:///{tmp_path}/o.sqlite3",
+                          "BROKER_URL": f"redis://127.0.0.1:{port}/0"}, tmp_path, name="outage")
+    try:
+        stack.start()
+        with httpx.Client(base_url=stack.url, timeout=30) as client:
+            plan_id = post_mesh(client, mesh_path(LONG)).json()["id"]
+            assert wait_running(client, plan_id)["status"] == "running"
+            broker.terminate()
+            broker.wait(10)
+            assert wait_for_status(client, plan_id)["status"] == "succeeded"
+            assert assert_error(client.get("/ready"), 503, "not_ready")["details"]["database"] == "ok"
+            assert_error(post_mesh(client, mesh_path("eth_hoa_hakanaia.stl")), 503, "broker_unavailable")
+
+            broker = start_redis(port, tmp_path)
+            deadline = time.monotonic() + 30
+            while client.get("/ready").status_code != 200:
+                assert time.monotonic() < deadline
+                time.sleep(0.1)
+            after = post_mesh(client, mesh_path("eth_hoa_hakanaia.stl"))
+            assert after.status_code == 202, after.text
+            assert wait_for_status(client, after.json()["id"], timeout=90)["status"] == "succeeded"
+    finally:
+        stack.stop()
+        broker.terminate()
+        broker.wait(10)
