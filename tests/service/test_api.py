@@ -11,7 +11,7 @@ import pytest
 from planner_core import PlanParams
 from spiral_inspect.service_stack import wait_for_status
 
-from .conftest import TEST_SETTINGS, assert_error, mesh_path, post_mesh
+from .conftest import TEST_SETTINGS, assert_error, mesh_path, post_mesh, start_stack
 
 SMALL = "eth_hoa_hakanaia.stl"
 
@@ -130,3 +130,27 @@ def test_not_ready_is_409_then_listing_and_delete(api):
 
     assert api.delete(f"/plans/{plan_id}").status_code == 204
     assert_error(api.get(f"/plans/{plan_id}"), 404, "plan_not_found")
+
+
+def test_api_keys_scope_plans_to_their_owner(tmp_path):
+    stack = start_stack("keys", {"DATABASE_URL": f"sqlite:///{tmp_path}/k.sqlite3",
+                                 "BROKER_URL": f"filesystem://{tmp_path}/broker", "API_KEYS": "k-alice=alice,k-bob=bob"},
+                        tmp_path, workers=0)
+    try:
+        with httpx.Client(base_url=stack.url, timeout=30) as client:
+            assert client.get("/health").status_code == 200 and client.get("/info").status_code == 200
+            assert_error(client.get("/plans"), 401, "unauthorized")
+            assert_error(client.get("/plans", headers={"X-API-Key": "wrong"}), 401, "unauthorized")
+            alice, bob = {"Authorization": "Bearer k-alice"}, {"X-API-Key": "k-bob"}
+            plan_id = post_mesh(client, mesh_path(SMALL), headers=alice).json()["id"]
+            assert client.get(f"/plans/{plan_id}", headers=alice).status_code == 200
+            assert_error(client.get(f"/plans/{plan_id}", headers=bob), 404, "plan_not_found")
+            assert_error(client.delete(f"/plans/{plan_id}", headers=bob), 404, "plan_not_found")
+            assert client.get("/plans", headers=bob).json()["items"] == []
+            # one Idempotency-Key namespace per owner
+            key = {"Idempotency-Key": "same"}
+            a = post_mesh(client, mesh_path(SMALL), headers={**alice, **key}).json()["id"]
+            b = post_mesh(client, mesh_path(SMALL), headers={**bob, **key}).json()["id"]
+            assert a != b
+    finally:
+        stack.stop()

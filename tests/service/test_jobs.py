@@ -25,8 +25,8 @@ def wait_running(client: httpx.Client, plan_id: str) -> dict:
 
 
 def pool_children(worker: subprocess.Popen) -> list[int]:
-    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(worker.pid)], capture_output=True, text=True).stdout
-    return [int(p) for p in out.split()]
+    with open(f"/proc/{worker.pid}/task/{worker.pid}/children") as fh:
+        return [int(p) for p in fh.read().split()]
 
 
 def test_delete_cancels_a_running_plan(distributed, api):
