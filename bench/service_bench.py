@@ -156,6 +156,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
 
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="svc-bench-") as tmp:
         workdir = Path(tmp)
         over = [overhead(kind, workdir, args.runs) for kind in ("embedded", "distributed")]
@@ -170,7 +171,8 @@ def main(argv=None) -> int:
         "# Planning service benchmark", "",
         f"Produced by {command} on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
         f"{os.cpu_count()} CPUs, Python {sys.version.split()[0]}; API, workers, PostgreSQL and Redis on this machine "
-        "(loopback).", "",
+        f"(loopback). Load average (1 min) {load_before[0]:.1f} before, {os.getloadavg()[0]:.1f} after: other "
+        "processes on the machine take CPU from these figures.", "",
         "## Service overhead: POST -> succeeded minus the planner's own time (eth_bigben, target <= 0.3 s)", "",
         "Polled every 5 ms; the planner's time is its stats.timings.total. Median of the timed runs after a warm-up plan.", "",
         "| deployment | runs | POST->succeeded | planner | overhead (median) | overhead (max) | target met |",
