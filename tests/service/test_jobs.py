@@ -143,7 +143,15 @@ def test_a_broker_outage_mid_plan(tmp_path):
             assert wait_running(client, plan_id)["status"] == "running"
             broker.terminate()
             broker.wait(10)
-            assert wait_for_status(client, plan_id)["status"] == "succeeded"
+            seen = []
+            while (resource := client.get(f"/plans/{plan_id}").json())["status"] == "running":
+                seen.append(resource["progress"])
+                time.sleep(0.02)
+            assert resource["status"] == "succeeded"
+            # progress went forward through the planner's stages while Redis was gone
+            percents = [p["percent"] for p in seen]
+            assert percents == sorted(percents)
+            assert any(0 < p["percent"] < 100 and p["stage"] not in ("queued", "starting") for p in seen), seen
             assert assert_error(client.get("/ready"), 503, "not_ready")["details"]["database"] == "ok"
             assert_error(post_mesh(client, mesh_path("eth_hoa_hakanaia.stl")), 503, "broker_unavailable")
 
