@@ -71,3 +71,17 @@ def test_bad_mesh_fails_at_post_time(stack, client):
     r = client.post("/plans", files={"mesh": ("notes.docx", b"PK\x03\x04 not a mesh")})
     assert_error(r, 415, "unsupported_format")
     assert len(client.get("/plans", params={"limit": 100}).json()["items"]) == before
+
+
+def test_origin_adds_the_geo_referenced_exports(api):
+    params = {"origin": {"lat": 47.3769, "lon": 8.5417, "alt": 408.0, "alt_datum": "egm96"}}
+    r = post_mesh(api, mesh_path("eth_hoa_hakanaia.stl"), params)
+    assert r.status_code == 202, r.text
+    done = wait_for_status(api, r.json()["id"])
+    assert done["status"] == "succeeded", done
+    stored = set(done["links"]["exports"])
+    assert {"geojson", "kml"} <= stored
+    assert any(FORMATS[f].needs_origin for f in stored)
+    geo = api.get(done["links"]["exports"]["geojson"])
+    assert geo.status_code == 200 and geo.headers["content-type"].startswith(FORMATS["geojson"].media_type)
+    assert json.loads(geo.content)["type"] == "FeatureCollection"
