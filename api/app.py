@@ -15,7 +15,7 @@ from fastapi import Depends, FastAPI, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 from pydantic import ValidationError
-from sqlalchemy import and_, bindparam, delete, or_, select
+from sqlalchemy import and_, bindparam, delete, func, or_, select
 from sqlalchemy.exc import IntegrityError
 
 from planner_core import SCHEMA, InputError, MeshError, PlanParams, load_mesh
@@ -120,7 +120,8 @@ def plan_resource(plan: PlanRow, mesh: MeshRow, stats: dict | None, formats: lis
         "stats": stats if plan.status == "succeeded" else None,
         "error": plan.error if plan.status == "failed" else None,
         "links": {"self": base, "plan": f"{base}/plan",
-                  "exports": {f: f"{base}/exports/{f}" for f in sorted(formats)}},
+                  # a rerun keeps the earlier result until it stores its own: show exports of succeeded plans only
+                  "exports": {f: f"{base}/exports/{f}" for f in sorted(formats)} if plan.status == "succeeded" else {}},
     }
 
 
@@ -131,22 +132,19 @@ RESOURCE_COLUMNS = (PlanRow.id, PlanRow.status, PlanRow.progress_stage, PlanRow.
                     MeshRow.size_bytes, MeshRow.sha256, MeshRow.triangles, ResultRow.stats)
 
 
-RESOURCES = (select(*RESOURCE_COLUMNS).join(MeshRow, MeshRow.plan_id == PlanRow.id)
+# the stored export formats of a plan as "csv,json,...", in the same query (one round trip per poll)
+EXPORT_FORMATS = (select(func.aggregate_strings(ExportRow.format, ",")).where(ExportRow.plan_id == PlanRow.id)
+                  .scalar_subquery().label("export_formats"))
+RESOURCES = (select(*RESOURCE_COLUMNS, EXPORT_FORMATS).join(MeshRow, MeshRow.plan_id == PlanRow.id)
              .outerjoin(ResultRow, ResultRow.plan_id == PlanRow.id))
 # built once: polling one plan is the hot path, and building a statement costs more than running it
 ONE_RESOURCE = RESOURCES.where(PlanRow.id == bindparam("plan_id"), PlanRow.owner == bindparam("owner"))
-EXPORT_FORMATS = select(ExportRow.plan_id, ExportRow.format).where(ExportRow.plan_id.in_(bindparam("ids", expanding=True)))
 
 
 def load_resources(conn, query, **params) -> list[dict]:
-    """Plan resources of `query` (RESOURCES refined), with the export formats of those that succeeded."""
-    rows = conn.execute(query, params).all()
-    done = [r.id for r in rows if r.status == "succeeded"]
-    formats: dict[str, list[str]] = {}
-    if done:
-        for plan_id, fmt in conn.execute(EXPORT_FORMATS, {"ids": done}):
-            formats.setdefault(plan_id, []).append(fmt)
-    return [plan_resource(r, r, r.stats, formats.get(r.id, [])) for r in rows]
+    """Plan resources of `query` (RESOURCES refined)."""
+    return [plan_resource(r, r, r.stats, r.export_formats.split(",") if r.export_formats else [])
+            for r in conn.execute(query, params)]
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
