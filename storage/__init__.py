@@ -1,5 +1,6 @@
 """Persistence shared by the API, the worker and the migrations: schema, sessions, settings."""
 
+from .coverage import pack_facets, unpack_facets
 from .db import Database, SchemaNotCurrent, is_transient
 from .models import (ACTIVE_STATUSES, ANONYMOUS, SCHEMA_REVISION, STATUSES, Base, ExportRow, MeshRow,
                      PlanRow, ResultRow, utcnow)
@@ -7,4 +8,4 @@ from .settings import PLAN_TASK, Settings, get_settings
 
 __all__ = ["Database", "SchemaNotCurrent", "is_transient", "Base", "PlanRow", "MeshRow", "ResultRow",
            "ExportRow", "STATUSES", "ACTIVE_STATUSES", "ANONYMOUS", "SCHEMA_REVISION", "utcnow",
-           "PLAN_TASK", "Settings", "get_settings"]
+           "PLAN_TASK", "Settings", "get_settings", "pack_facets", "unpack_facets"]

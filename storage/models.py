@@ -13,7 +13,7 @@ from sqlalchemy import (JSON, DateTime, Float, ForeignKey, Index, Integer, Large
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 # the Alembic revision this code needs (the head of migrations/versions)
-SCHEMA_REVISION = "0001_initial"
+SCHEMA_REVISION = "0002_facet_coverage"
 
 STATUSES = ("queued", "running", "succeeded", "failed", "canceled")
 ACTIVE_STATUSES = ("queued", "running")
@@ -79,6 +79,9 @@ class ResultRow(Base):
     document: Mapped[dict] = mapped_column(JSON)          # spiral-inspect/plan@1
     stats: Mapped[dict] = mapped_column(JSON)
     planner_seconds: Mapped[float] = mapped_column(Float)  # wall time inside planner_core.plan
+    # Plan.facet_covered as a bitset (storage.coverage): too big for the document, needed by the viewer.
+    # NULL for results stored before revision 0002
+    facet_covered: Mapped[bytes | None] = mapped_column(LargeBinary)
 
 
 class ExportRow(Base):

@@ -16,7 +16,7 @@ from sqlalchemy import delete, select, update
 
 import planner_core
 from planner_core.errors import PlannerError
-from storage import PLAN_TASK, ExportRow, MeshRow, PlanRow, ResultRow, is_transient, utcnow
+from storage import PLAN_TASK, ExportRow, MeshRow, PlanRow, ResultRow, is_transient, pack_facets, utcnow
 
 from .app import app, database, settings
 
@@ -152,6 +152,7 @@ def _run(plan_id: str) -> str:
         planner_seconds = time.perf_counter() - started
         document = jsonable(result.to_json())
         stats = jsonable(result.stats)
+        facet_covered = pack_facets(result.facet_covered)
         exports = render_all_exports(document)
     except PlanGone:
         log.info("plan %s was canceled while running", plan_id)
@@ -180,7 +181,8 @@ def _run(plan_id: str) -> str:
             return "canceled"
         s.execute(delete(ExportRow).where(ExportRow.plan_id == plan_id))
         s.execute(delete(ResultRow).where(ResultRow.plan_id == plan_id))
-        s.add(ResultRow(plan_id=plan_id, document=document, stats=stats, planner_seconds=planner_seconds))
+        s.add(ResultRow(plan_id=plan_id, document=document, stats=stats, planner_seconds=planner_seconds,
+                        facet_covered=facet_covered))
         for name, export in exports.items():
             s.add(ExportRow(plan_id=plan_id, format=name, media_type=export.media_type, filename=export.filename,
                             size_bytes=len(export.content), content=export.content))
