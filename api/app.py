@@ -26,6 +26,7 @@ from . import schemas
 from .errors import ApiError, error_response, field_errors, install_error_handlers
 from .queue import PlanQueue
 from .upload import MAX_FIELD_BYTES, read_plan_upload, upload_too_large
+from .viewer import install_viewer
 
 log = logging.getLogger("spiral_inspect.api")
 
@@ -119,7 +120,7 @@ def plan_resource(plan: PlanRow, mesh: MeshRow, stats: dict | None, formats: lis
                  "triangles": mesh.triangles},
         "stats": stats if plan.status == "succeeded" else None,
         "error": plan.error if plan.status == "failed" else None,
-        "links": {"self": base, "plan": f"{base}/plan",
+        "links": {"self": base, "plan": f"{base}/plan", "view": f"{base}/view", "preview": f"{base}/preview.png",
                   "exports": {f: f"{base}/exports/{f}" for f in sorted(formats)}},
     }
 
@@ -380,6 +381,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 "limits": {"max_upload_bytes": settings.max_upload_bytes, "max_triangles": settings.max_triangles},
                 "formats": {name: {"media_type": e.media_type, "extension": e.extension,
                                    "needs_origin": bool(e.needs_origin)} for name, e in FORMATS.items()}}
+
+    install_viewer(app, db, owner, require_succeeded, ERRORS)
 
     def openapi():
         if app.openapi_schema is None:

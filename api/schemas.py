@@ -23,6 +23,8 @@ PLAN_EXAMPLE = {
     "error": None,
     "links": {"self": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11",
               "plan": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/plan",
+              "view": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/view",
+              "preview": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/preview.png",
               "exports": {"plan": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/exports/plan",
                           "csv": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/exports/csv"}},
 }
@@ -57,6 +59,8 @@ class MeshInfo(BaseModel):
 class PlanLinks(BaseModel):
     self: str
     plan: str = Field(description="The plan document (spiral-inspect/plan@1), once succeeded.")
+    view: str = Field(description="The interactive 3-D viewer page (HTML); shows progress until succeeded.")
+    preview: str = Field(description="A PNG of the plan, once succeeded.")
     exports: dict[str, str] = Field(description="format -> URL of each stored export (empty until succeeded).")
 
 
@@ -113,3 +117,14 @@ class Info(BaseModel):
     schema_: str = Field(alias="schema", description="Plan document schema the service produces.")
     limits: dict[str, int]
     formats: dict[str, FormatInfo]
+
+
+class Coverage(BaseModel):
+    facets: int = Field(description="Facets of the processed mesh (those of `/mesh.bin`, same order).")
+    covered_facets: int = Field(description="How many of them a viewpoint of the plan sees.")
+    encoding: Literal["bitset-lsb0-base64"] = Field(
+        description="`bits` is base64 of ceil(facets / 8) bytes; facet i is bit i % 8 (least significant first) "
+                    "of byte i // 8, 1 = covered.")
+    bits: str
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"facets": 10, "covered_facets": 8, "encoding": "bitset-lsb0-base64", "bits": "3wE="}]})

@@ -8,6 +8,8 @@ command -v xmllint >/dev/null 2>&1 || need+=(libxml2-utils)
 command -v pg_ctlcluster >/dev/null 2>&1 || need+=(postgresql)
 command -v redis-server >/dev/null 2>&1 || need+=(redis-server)
 [ -e /usr/share/proj/egm96_15.gtx ] || need+=(proj-data)
+# headless browser for the plan viewer test (tests/service/test_viewer.py); WebGL through its SwiftShader
+[ -x /usr/bin/chromium ] || need+=(chromium)
 if [ ${#need[@]} -gt 0 ]; then
   echo "system-deps: installing ${need[*]}"
   export DEBIAN_FRONTEND=noninteractive

@@ -1,0 +1,222 @@
+"""The plan viewer in real headless Chromium (Debian's, driven by Playwright), its data endpoints and the PNG preview.
+
+Screenshots go to tests/artifacts/ (gitignored) for a person to look at.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import struct
+from pathlib import Path
+from urllib.parse import urlparse
+
+import numpy as np
+import pytest
+from PIL import Image
+from playwright.sync_api import sync_playwright
+
+from planner_core import PlanParams, load_mesh
+from spiral_inspect.service_stack import wait_for_status
+
+from .conftest import REPO, assert_error, mesh_path, post_mesh
+
+ARTIFACTS = REPO / "tests" / "artifacts"
+CHROMIUM = "/usr/bin/chromium"
+# Chromium's own switches for a quiet, isolated headless run; Playwright adds --headless and a fresh
+# --user-data-dir. SwiftShader is Chromium's software WebGL: with --disable-gpu it is what draws.
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--enable-unsafe-swiftshader"]
+# a mesh with gaps: the tank's braced legs hide facets from every safe viewpoint (about 46 of 276)
+GAPPY = ("bscout_elevated_tank.stl", {"view_distance": 3, "safe_distance": 0.5})
+
+
+def colour_share(rgb: np.ndarray) -> tuple[float, float]:
+    """Shares of the image that are the covered green and the uncovered red, under any shading."""
+    r, g, b = (rgb[..., i].astype(int) for i in range(3))
+    green = (g > r + 40) & (g > b + 40)
+    red = (r > g + 60) & (r > b + 60)
+    return float(green.mean()), float(red.mean())
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def gappy_plan(embedded) -> dict:
+    """A plan with uncovered facets, posted and left to finish (tests that need it finished wait)."""
+    import httpx
+
+    name, params = GAPPY
+    with httpx.Client(base_url=embedded.url, timeout=60) as c:
+        r = post_mesh(c, mesh_path(name), params)
+        assert r.status_code == 202, r.text
+        return r.json()
+
+
+def open_page(browser, url: str):
+    """A page that records console errors, uncaught exceptions and any request leaving the host."""
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    problems: list[str] = []
+    host = urlparse(url).netloc
+
+    page.on("console", lambda m: problems.append(f"console.{m.type}: {m.text}") if m.type == "error" else None)
+    page.on("pageerror", lambda e: problems.append(f"pageerror: {e}"))
+
+    def only_local(route):
+        if urlparse(route.request.url).netloc != host and not route.request.url.startswith(("data:", "blob:")):
+            problems.append(f"external request: {route.request.url}")
+            return route.abort()
+        return route.continue_()
+
+    page.route("**/*", only_local)
+    # every state the page passes through, and a marker that a reload would lose
+    page.add_init_script("""
+        window.__states = []; window.__loadedOnce = true;
+        // 'interactive': the body is parsed and the page's (deferred) module has not run yet
+        document.addEventListener('readystatechange', () => {
+          if (document.readyState !== 'interactive') return;
+          new MutationObserver(() => window.__states.push(document.body.dataset.state))
+            .observe(document.body, {attributes: true, attributeFilter: ['data-state']});
+        });
+    """)
+    page.goto(url)
+    return page, problems
+
+
+def test_viewer_shows_progress_then_the_plan(embedded, browser, gappy_plan):
+    ARTIFACTS.mkdir(exist_ok=True)
+    plan_id = gappy_plan["id"]
+    page, problems = open_page(browser, f"{embedded.url}/plans/{plan_id}/view")
+    try:
+        # opened while the plan is queued or running: progress, then the result with no reload
+        page.wait_for_selector("body[data-state=ready], body[data-state=error]", state="attached", timeout=60_000)
+        assert page.get_attribute("body", "data-state") == "ready", page.inner_text("#panel")
+        states = page.evaluate("window.__states")
+        assert "progress" in states, states
+        assert page.evaluate("window.__loadedOnce === true")
+    finally:
+        page.close()
+    assert problems == []
+
+
+def test_viewer_draws_a_finished_plan_with_its_stats(embedded, browser, gappy_plan):
+    import httpx
+
+    with httpx.Client(base_url=embedded.url, timeout=60) as c:
+        plan = wait_for_status(c, gappy_plan["id"])
+    assert plan["status"] == "succeeded", plan
+    stats = plan["stats"]
+    page, problems = open_page(browser, f"{embedded.url}{plan['links']['view']}")
+    try:
+        page.wait_for_selector("body[data-state=ready], body[data-state=error]", state="attached", timeout=60_000)
+        assert page.get_attribute("body", "data-state") == "ready", page.inner_text("#panel")
+        page.screenshot(path=str(ARTIFACTS / "viewer.png"))
+        shot = np.asarray(Image.open(io.BytesIO(page.locator("#scene canvas").screenshot())).convert("RGB"))
+        green, red = colour_share(shot)
+        assert green > 0.01 and red > 0.0005, (green, red)      # the structure, covered and uncovered facets
+        assert len(np.unique(shot.reshape(-1, 3), axis=0)) > 50  # shaded, not a flat fill
+
+        # the panel shows what the API reports
+        shown = {row.get_attribute("data-stat"): row.get_attribute("data-value")
+                 for row in page.locator("#stats tr").all()}
+        expected = {k: stats[k] for k in ("coverage", "coverage_area", "coverage_inspectable", "viewpoints",
+                                          "path_length", "min_clearance")}
+        expected["planning_time_s"] = stats["timings"]["total"]
+        for key in ("flight_time_s", "sorties"):
+            if key in stats:
+                expected[key] = stats[key]
+        for key, value in expected.items():
+            assert float(shown[key]) == pytest.approx(value, rel=1e-12), key
+        assert page.inner_text("[data-stat=viewpoints] td") == str(stats["viewpoints"])
+        assert page.get_attribute("#warnings", "data-count") == str(len(stats["warnings"]))
+        for warning in stats["warnings"]:
+            assert warning in page.inner_text("#warnings")
+
+        # the structure layer off: no coverage colours left
+        page.uncheck("input[data-layer=mesh]")
+        hidden = np.asarray(Image.open(io.BytesIO(page.locator("#scene canvas").screenshot())).convert("RGB"))
+        assert colour_share(hidden)[0] < 0.001
+        Image.fromarray(hidden).save(ARTIFACTS / "viewer-no-mesh.png")
+    finally:
+        page.close()
+    assert problems == []
+
+
+def test_plan_list_page(embedded, browser, gappy_plan):
+    import httpx
+
+    with httpx.Client(base_url=embedded.url, timeout=60) as c:
+        wait_for_status(c, gappy_plan["id"])
+    page, problems = open_page(browser, f"{embedded.url}/")
+    try:
+        row = page.locator(f"tr[data-plan='{gappy_plan['id']}']")
+        row.wait_for(timeout=30_000)
+        assert row.get_attribute("data-status") == "succeeded"
+        assert row.locator("a", has_text="view").get_attribute("href") == gappy_plan["links"]["view"]
+        assert row.locator("a", has_text="csv").count() == 1
+        page.wait_for_function(f"document.querySelector(\"tr[data-plan='{gappy_plan['id']}'] img\").naturalWidth == 160")
+        page.screenshot(path=str(ARTIFACTS / "plans.png"))
+    finally:
+        page.close()
+    assert problems == []
+
+
+def test_preview_png_shows_covered_and_uncovered(embedded, gappy_plan):
+    import httpx
+
+    with httpx.Client(base_url=embedded.url, timeout=60) as c:
+        plan = wait_for_status(c, gappy_plan["id"])
+        assert plan["stats"]["uncovered_facets"] > 0
+        r = c.get(plan["links"]["preview"])
+        assert r.status_code == 200 and r.headers["content-type"] == "image/png"
+        image = Image.open(io.BytesIO(r.content))
+        image.load()     # decodes the whole stream: a broken PNG fails here
+        assert image.format == "PNG" and image.size == (800, 600) and image.mode == "RGB"
+        (ARTIFACTS / "preview.png").write_bytes(r.content)
+        green, red = colour_share(np.asarray(image))
+        assert green > 0.005 and red > 0.0005, (green, red)
+        small = Image.open(io.BytesIO(c.get(plan["links"]["preview"], params={"width": 160, "height": 120}).content))
+        assert small.size == (160, 120)
+        assert_error(c.get(plan["links"]["preview"], params={"width": 5}), 422, "invalid_request")
+
+
+def test_mesh_and_coverage_data(embedded, gappy_plan):
+    """The buffers the page draws: the planner's loaded mesh, facet for facet, and the stored coverage."""
+    import httpx
+
+    name, _ = GAPPY
+    with httpx.Client(base_url=embedded.url, timeout=60) as c:
+        plan = wait_for_status(c, gappy_plan["id"])
+        body = c.get(f"/plans/{plan['id']}/mesh.bin").raise_for_status().content
+        coverage = c.get(f"/plans/{plan['id']}/coverage").raise_for_status().json()
+        openapi = c.get("/openapi.json").json()
+    nv, nf = struct.unpack("<II", body[:8])
+    assert len(body) == 8 + 12 * nv + 12 * nf
+    vertices = np.frombuffer(body, "<f4", nv * 3, 8).reshape(-1, 3)
+    faces = np.frombuffer(body, "<u4", nf * 3, 8 + 12 * nv).reshape(-1, 3)
+    loaded = load_mesh(mesh_path(name).read_bytes(), PlanParams(**plan["params"]), name).surface
+    assert nf == plan["mesh"]["triangles"] == plan["stats"]["facets"] == coverage["facets"]
+    np.testing.assert_allclose(vertices[faces], loaded.vertices[loaded.faces], atol=1e-5)
+
+    bits = np.unpackbits(np.frombuffer(base64.b64decode(coverage["bits"]), np.uint8), count=nf, bitorder="little")
+    assert coverage["encoding"] == "bitset-lsb0-base64"
+    assert int(bits.sum()) == coverage["covered_facets"] == plan["stats"]["covered_facets"]
+    assert {"/plans/{plan_id}/mesh.bin", "/plans/{plan_id}/coverage", "/plans/{plan_id}/preview.png",
+            "/plans/{plan_id}/view", "/"} <= set(openapi["paths"])
+
+
+def test_viewer_data_errors_have_the_one_shape(embedded):
+    import httpx
+
+    with httpx.Client(base_url=embedded.url, timeout=60) as c:
+        for path in ("mesh.bin", "coverage", "preview.png"):
+            assert_error(c.get(f"/plans/no-such-plan/{path}"), 404, "plan_not_found")
+        assert c.get("/plans/no-such-plan/view").headers["content-type"].startswith("text/html")
+        assert c.get("/static/vendor/three.LICENSE").status_code == 200
+        assert_error(c.get("/static/nothing.js"), 404)
