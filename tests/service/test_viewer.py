@@ -220,3 +220,31 @@ def test_viewer_data_errors_have_the_one_shape(embedded):
         assert c.get("/plans/no-such-plan/view").headers["content-type"].startswith("text/html")
         assert c.get("/static/vendor/three.LICENSE").status_code == 200
         assert_error(c.get("/static/nothing.js"), 404)
+
+
+def test_a_plan_stored_without_coverage_still_shows(embedded, browser):
+    """Results stored before revision 0002 have no coverage: the data says so, the mesh draws grey."""
+    import httpx
+    from sqlalchemy import update
+
+    from storage import Database, ResultRow
+
+    with httpx.Client(base_url=embedded.url, timeout=60) as c:
+        plan = post_mesh(c, mesh_path("eth_hoa_hakanaia.stl"), {"view_distance": 10, "safe_distance": 2}).json()
+        assert_error(c.get(f"/plans/{plan['id']}/preview.png"), 409, "plan_not_ready")
+        plan = wait_for_status(c, plan["id"])
+        db = Database(embedded.env["DATABASE_URL"])
+        with db.write() as s:
+            s.execute(update(ResultRow).where(ResultRow.plan_id == plan["id"]).values(facet_covered=None))
+        db.dispose()
+        assert_error(c.get(f"/plans/{plan['id']}/coverage"), 404, "coverage_not_stored")
+        preview = np.asarray(Image.open(io.BytesIO(c.get(plan["links"]["preview"]).content)).convert("RGB"))
+    assert colour_share(preview)[1] < 0.0005
+    page, problems = open_page(browser, f"{embedded.url}{plan['links']['view']}")
+    try:
+        page.wait_for_selector("body[data-state=ready], body[data-state=error]", state="attached", timeout=60_000)
+        assert page.get_attribute("body", "data-state") == "ready", page.inner_text("#panel")
+        assert "no coverage stored" in page.inner_text("#legend")
+    finally:
+        page.close()
+    assert problems == []
