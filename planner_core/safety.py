@@ -187,8 +187,12 @@ class SafetyModel:
         if len(path) == 1:
             return float(self.distance(path, cap)[0])
         pa, pb = path[:-1], path[1:]
-        da, db = self.distance(pa, cap), self.distance(pb, cap)
-        best = float(min(da.min(), db.min()))
+        # ends are measured up to cap + half the longest segment: a piece whose ends both clear the
+        # cap by half its length is certified at once (with ends clipped at the cap, a path that
+        # stays beyond the cap could only be certified by bisecting every piece down to `tol`)
+        qcap = cap + 0.5 * float(np.linalg.norm(pb - pa, axis=1).max()) + tol
+        da, db = self.distance(pa, qcap), self.distance(pb, qcap)
+        best = min(cap, float(min(da.min(), db.min())))
         for _ in range(60):
             h = np.linalg.norm(pb - pa, axis=1)
             live = (da + db - h) / 2.0 < best - tol
@@ -196,7 +200,7 @@ class SafetyModel:
                 break
             pa, pb, da, db = pa[live], pb[live], da[live], db[live]
             mid = (pa + pb) / 2.0
-            dm = self.distance(mid, cap)
+            dm = self.distance(mid, qcap)
             best = min(best, float(dm.min()))
             pa, pb = np.vstack([pa, mid]), np.vstack([mid, pb])
             da, db = np.concatenate([da, dm]), np.concatenate([dm, db])
