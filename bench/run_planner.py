@@ -1,0 +1,75 @@
+"""`make bench`: the planner benchmark. Each case in a fresh process (so peak memory is its own),
+median of 3 warm runs; writes bench/results/planner.md and planner.json.
+
+This machine has 2 shared, noisy cores: compare ratios within one run, not across runs.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from bench.cases import PAPER_BIGBEN, case_names
+
+RESULTS = Path(__file__).resolve().parent / "results"
+COMMAND = "make bench  (python -m bench.run_planner)"
+
+
+def main(argv: list[str]) -> int:
+    names = argv or case_names()
+    rows = []
+    for name in names:
+        repeats = "1" if name == "bunny_500k" else "3"
+        r = subprocess.run([sys.executable, "-m", "bench.one_case", name, repeats], capture_output=True, text=True)
+        if r.returncode != 0:
+            print(f"{name}: FAILED\n{r.stderr[-2000:]}", file=sys.stderr)
+            rows.append({"mesh": name, "error": r.stderr.strip().splitlines()[-1] if r.stderr.strip() else "failed"})
+            continue
+        row = json.loads(r.stdout.strip().splitlines()[-1])
+        rows.append(row)
+        print(f"{name:26s} {row['triangles']:7d} tris  cov {row['coverage']:.4f}  vps {row['viewpoints']:4d}  "
+              f"path {row['path_length']:8.1f} m  {row['time_s']:6.2f} s  {row['peak_rss_mb']:6.0f} MB", flush=True)
+    RESULTS.mkdir(exist_ok=True)
+    meta = {"command": COMMAND, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "machine": f"{platform.machine()}, {platform.python_version()}, 2 shared cores",
+            "paper_table4_bigben": PAPER_BIGBEN}
+    (RESULTS / "planner.json").write_text(json.dumps({"meta": meta, "cases": rows}, indent=1))
+    (RESULTS / "planner.md").write_text(_markdown(meta, rows))
+    return 0
+
+
+def _markdown(meta, rows) -> str:
+    out = [f"# Planner benchmark\n", f"Command: `{meta['command']}` on {meta['date']} ({meta['machine']}).",
+           "Median of 3 warm runs in a fresh process per case (bunny_500k: 1 run); peak RSS of that process.",
+           "Coverage: facets seen / all facets as loaded (the paper's measure); inspectable leaves out facets "
+           "resting on or facing the ground below the lowest flyable altitude.\n",
+           "| mesh | triangles | viewpoints | coverage | inspectable | area | path m | min clearance m | detours | time s | "
+           "occupancy | skeleton | viewpoints | safety | visibility | route | coverage | stats | vis ms/vp/100k | peak MB |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if "error" in r:
+            out.append(f"| {r['mesh']} | failed: {r['error']} |")
+            continue
+        st = r["stages_s"]
+        out.append(
+            f"| {r['mesh']} | {r['triangles']} | {r['viewpoints']} | {r['coverage']:.4f} | {r['coverage_inspectable']:.4f} | "
+            f"{r['coverage_area']:.4f} | {r['path_length']:.1f} | {r['min_clearance']:.2f} | {r['detours']} | {r['time_s']:.2f} | "
+            + " | ".join(f"{st.get(k, 0.0):.3f}" for k in ("occupancy", "skeleton", "viewpoints", "safety", "visibility", "route", "coverage", "stats"))
+            + f" | {r['visibility_ms_per_viewpoint_per_100k']:.2f} | {r['peak_rss_mb']:.0f} |")
+    paper = next((r for r in rows if r.get("mesh") == "paper_bigben" and "error" not in r), None)
+    if paper:
+        p = meta["paper_table4_bigben"]
+        out += ["", "## The paper's case: Big Ben, 110 m, the paper's parameters", "",
+                "| | triangles | coverage | viewpoints | path m | time s |", "|---|---|---|---|---|---|",
+                f"| paper, Table 4 | 8,668 | {p['coverage']:.2%} | {p['viewpoints']} | {p['path_length']} | {p['time_s']} |",
+                f"| spiral-inspect | {paper['triangles']} | {paper['coverage']:.2%} | {paper['viewpoints']} | "
+                f"{paper['path_length']:.2f} | {paper['time_s']:.2f} |"]
+    return "\n".join(out) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
