@@ -106,8 +106,10 @@ def parse_params(text: str | None) -> PlanParams:
                        + "; ".join(d["message"] for d in details), details) from None
 
 
-def plan_resource(plan: PlanRow, mesh: MeshRow, stats: dict | None, formats: list[str]) -> dict:
+def plan_resource(plan: PlanRow, mesh: MeshRow, stats: dict | None, formats: list[str],
+                  coverage_stored: bool = False) -> dict:
     base = f"/plans/{plan.id}"
+    done = plan.status == "succeeded"
     return {
         "id": plan.id,
         "status": plan.status,
@@ -121,8 +123,11 @@ def plan_resource(plan: PlanRow, mesh: MeshRow, stats: dict | None, formats: lis
         "stats": stats if plan.status == "succeeded" else None,
         "error": plan.error if plan.status == "failed" else None,
         "links": {"self": base, "plan": f"{base}/plan", "view": f"{base}/view", "preview": f"{base}/preview.png",
+                  "mesh": f"{base}/mesh.bin",
+                  # linked only where stored, so a client (the viewer page) never asks for what is not there
+                  "coverage": f"{base}/coverage" if done and coverage_stored else None,
                   # a rerun keeps the earlier result until it stores its own: show exports of succeeded plans only
-                  "exports": {f: f"{base}/exports/{f}" for f in sorted(formats)} if plan.status == "succeeded" else {}},
+                  "exports": {f: f"{base}/exports/{f}" for f in sorted(formats)} if done else {}},
     }
 
 
@@ -130,7 +135,8 @@ def plan_resource(plan: PlanRow, mesh: MeshRow, stats: dict | None, formats: lis
 # since polling is the hot path
 RESOURCE_COLUMNS = (PlanRow.id, PlanRow.status, PlanRow.progress_stage, PlanRow.progress_percent, PlanRow.created_at,
                     PlanRow.started_at, PlanRow.finished_at, PlanRow.params, PlanRow.error, MeshRow.filename,
-                    MeshRow.size_bytes, MeshRow.sha256, MeshRow.triangles, ResultRow.stats)
+                    MeshRow.size_bytes, MeshRow.sha256, MeshRow.triangles, ResultRow.stats,
+                    ResultRow.facet_covered.is_not(None).label("coverage_stored"))
 
 
 # the stored export formats of a plan as "csv,json,...", in the same query (one round trip per poll)
@@ -144,8 +150,8 @@ ONE_RESOURCE = RESOURCES.where(PlanRow.id == bindparam("plan_id"), PlanRow.owner
 
 def load_resources(conn, query, **params) -> list[dict]:
     """Plan resources of `query` (RESOURCES refined)."""
-    return [plan_resource(r, r, r.stats, r.export_formats.split(",") if r.export_formats else [])
-            for r in conn.execute(query, params)]
+    return [plan_resource(r, r, r.stats, r.export_formats.split(",") if r.export_formats else [],
+                          bool(r.coverage_stored)) for r in conn.execute(query, params)]
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

@@ -19,13 +19,15 @@ PLAN_EXAMPLE = {
     "params": {"units": "m", "view_distance": 20.0, "safe_distance": 2.0},
     "mesh": {"filename": "eth_bigben.stl", "bytes": 26384,
              "sha256": "9b1e5c0f3e2f4a1d8c7b6a5f4e3d2c1b0a9f8e7d6c5b4a3f2e1d0c9b8a7f6e5d", "triangles": 526},
-    "stats": {"viewpoints": 212, "path_length_m": 1830.4, "coverage": 0.97},
+    "stats": {"viewpoints": 15, "path_length": 479.8, "coverage": 1.0, "coverage_area": 1.0},
     "error": None,
     "links": {"self": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11",
               "plan": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/plan",
               "view": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/view",
               "preview": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/preview.png",
-              "exports": {"plan": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/exports/plan",
+              "mesh": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/mesh.bin",
+              "coverage": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/coverage",
+              "exports": {"json": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/exports/json",
                           "csv": "/plans/3f0c9a52-6a4e-4d0e-9a55-0c1a3c7e2b11/exports/csv"}},
 }
 
@@ -61,6 +63,9 @@ class PlanLinks(BaseModel):
     plan: str = Field(description="The plan document (spiral-inspect/plan@1), once succeeded.")
     view: str = Field(description="The interactive 3-D viewer page (HTML); shows progress until succeeded.")
     preview: str = Field(description="A PNG of the plan, once succeeded.")
+    mesh: str = Field(description="The processed mesh as binary buffers (mesh.bin), once succeeded.")
+    coverage: str | None = Field(None, description="Per-facet coverage bits, once succeeded; null for plans "
+                                 "stored before coverage was kept (revision 0002_facet_coverage).")
     exports: dict[str, str] = Field(description="format -> URL of each stored export (empty until succeeded).")
 
 

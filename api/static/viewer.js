@@ -39,11 +39,9 @@ async function main() {
   setState('loading', 'Loading the plan…');
   const [doc, meshBuffer, coverage] = await Promise.all([
     api(plan.links.plan),
-    api(`/plans/${encodeURIComponent(planId)}/mesh.bin`, 'buffer'),
-    api(`/plans/${encodeURIComponent(planId)}/coverage`).catch((e) => {
-      if (e.code === 'coverage_not_stored') return null;   // an older plan: the mesh shows grey
-      throw e;
-    }),
+    api(plan.links.mesh, 'buffer'),
+    // an older plan stored no coverage (no link): the mesh shows grey
+    plan.links.coverage ? api(plan.links.coverage) : Promise.resolve(null),
   ]);
   showStats(plan, doc, coverage);
   showLinks(plan);

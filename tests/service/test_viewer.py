@@ -233,11 +233,13 @@ def test_a_plan_stored_without_coverage_still_shows(embedded, browser):
         plan = post_mesh(c, mesh_path("eth_hoa_hakanaia.stl"), {"view_distance": 10, "safe_distance": 2}).json()
         assert_error(c.get(f"/plans/{plan['id']}/preview.png"), 409, "plan_not_ready")
         plan = wait_for_status(c, plan["id"])
+        assert plan["links"]["coverage"] == f"/plans/{plan['id']}/coverage"
         db = Database(embedded.env["DATABASE_URL"])
         with db.write() as s:
             s.execute(update(ResultRow).where(ResultRow.plan_id == plan["id"]).values(facet_covered=None))
         db.dispose()
         assert_error(c.get(f"/plans/{plan['id']}/coverage"), 404, "coverage_not_stored")
+        assert c.get(f"/plans/{plan['id']}").json()["links"]["coverage"] is None   # the page asks for nothing
         preview = np.asarray(Image.open(io.BytesIO(c.get(plan["links"]["preview"]).content)).convert("RGB"))
     assert colour_share(preview)[1] < 0.0005
     page, problems = open_page(browser, f"{embedded.url}{plan['links']['view']}")
