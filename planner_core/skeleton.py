@@ -119,34 +119,49 @@ def _length(c: np.ndarray) -> float:
 
 
 def _node_key(p: np.ndarray, v: float):
-    return tuple(np.round(p / (v * 0.01)).astype(np.int64))
+    q = v * 0.01
+    return (round(float(p[0]) / q), round(float(p[1]) / q), round(float(p[2]) / q))
 
 
 def _prune(curves, radii, v, spur):
     """Drop terminal spurs no longer than the local thickness; merge curves that meet at degree 2;
-    collapse very short curves between two branch nodes."""
+    collapse very short curves between two branch nodes. One change at a time (each changes the
+    degrees the next one sees), with each curve's end keys and length kept beside it so a pass is cheap."""
+    curves, radii = list(curves), list(radii)
+    keys = [(_node_key(c[0], v), _node_key(c[-1], v)) for c in curves]
+    lengths = [_length(c) for c in curves]
+
+    def drop(i):
+        del curves[i], radii[i], keys[i], lengths[i]
+
+    def add(c, r):
+        curves.append(c)
+        radii.append(r)
+        keys.append((_node_key(c[0], v), _node_key(c[-1], v)))
+        lengths.append(_length(c))
+
     changed = True
     while changed and len(curves) > 1:
         changed = False
         deg = defaultdict(int)
-        for c in curves:
-            deg[_node_key(c[0], v)] += 1
-            deg[_node_key(c[-1], v)] += 1
-        for i, (c, r) in enumerate(zip(curves, radii)):
-            d0, d1 = deg[_node_key(c[0], v)], deg[_node_key(c[-1], v)]
+        for k0, k1 in keys:
+            deg[k0] += 1
+            deg[k1] += 1
+        for i, (r, (k0, k1)) in enumerate(zip(radii, keys)):
+            d0, d1 = deg[k0], deg[k1]
             if (d0 == 1) != (d1 == 1):  # one free end: a terminal curve
                 junction_r = r[0] if d1 == 1 else r[-1]
-                if _length(c) < 1.5 * junction_r + spur:
-                    del curves[i], radii[i]
+                if lengths[i] < 1.5 * junction_r + spur:
+                    drop(i)
                     changed = True
                     break
         if changed:
             continue
         # merge two curves meeting at a node of degree 2
         ends = defaultdict(list)
-        for i, c in enumerate(curves):
-            ends[_node_key(c[0], v)].append((i, 0))
-            ends[_node_key(c[-1], v)].append((i, -1))
+        for i, (k0, k1) in enumerate(keys):
+            ends[k0].append((i, 0))
+            ends[k1].append((i, -1))
         for key, lst in ends.items():
             if len(lst) == 2 and lst[0][0] != lst[1][0]:
                 (i, ei), (j, ej) = lst
@@ -156,26 +171,29 @@ def _prune(curves, radii, v, spur):
                 rb = radii[j] if ej == 0 else radii[j][::-1]
                 merged, mr = np.vstack([a, b[1:]]), np.concatenate([ra, rb[1:]])
                 for k in sorted((i, j), reverse=True):
-                    del curves[k], radii[k]
-                curves.append(merged)
-                radii.append(mr)
+                    drop(k)
+                add(merged, mr)
                 changed = True
                 break
         if changed:
             continue
         # collapse a short curve between two branch nodes into its midpoint
-        for i, c in enumerate(curves):
-            k0, k1 = _node_key(c[0], v), _node_key(c[-1], v)
-            if k0 != k1 and deg[k0] >= 3 and deg[k1] >= 3 and _length(c) < 3.0 * v:
+        for i, (k0, k1) in enumerate(keys):
+            if k0 != k1 and deg[k0] >= 3 and deg[k1] >= 3 and lengths[i] < 3.0 * v:
+                c = curves[i]
                 mid = (c[0] + c[-1]) / 2.0
-                del curves[i], radii[i]
-                for j, cj in enumerate(curves):
-                    cj = cj.copy()
-                    if _node_key(cj[0], v) in (k0, k1):
-                        cj[0] = mid
-                    if _node_key(cj[-1], v) in (k0, k1):
-                        cj[-1] = mid
-                    curves[j] = cj
+                drop(i)
+                for j in range(len(curves)):
+                    j0, j1 = keys[j]
+                    if j0 in (k0, k1) or j1 in (k0, k1):
+                        cj = curves[j].copy()
+                        if j0 in (k0, k1):
+                            cj[0] = mid
+                        if j1 in (k0, k1):
+                            cj[-1] = mid
+                        curves[j] = cj
+                        keys[j] = (_node_key(cj[0], v), _node_key(cj[-1], v))
+                        lengths[j] = _length(cj)
                 changed = True
                 break
     return curves, radii
