@@ -19,6 +19,8 @@ from .visibility import VisibilityModel
 
 BATCH_FACETS = 24
 MAX_ROUNDS = 40   # the deterministic limit; the time budget is a safety valve
+MIN_ROUND_GAIN = 0.001   # of the eligible facets
+MIN_VIEWPOINT_GAIN = 0.0002   # of the eligible facets, at least 3: cgal_man: 874 m instead of 1142 m for 0.8 points
 
 
 def gap_candidates(uncovered: np.ndarray, vertices: np.ndarray, faces: np.ndarray, view_distance: float,
@@ -69,30 +71,47 @@ def fill_gaps(covered: np.ndarray, eligible: np.ndarray, target: float, vis: Vis
     added, added_seen = [], []
     rounds = 0
     stale = 0
+    # facets aimed at once and still unseen are not aimed at again (most are out of every safe line of
+    # sight: in recesses, under overhangs), so each round tries new ones
+    tried = np.zeros(len(covered), bool)
+    # a round adding fewer than this many facets is unproductive; four in a row end the filling
+    min_gain = max(1, int(MIN_ROUND_GAIN * n_eligible))
+    # a viewpoint that adds fewer facets than this is not worth its flight
+    min_pick = max(3, int(MIN_VIEWPOINT_GAIN * n_eligible))
     while share() < target and time.perf_counter() < deadline and stale < 4 and rounds < MAX_ROUNDS:
         rounds += 1
         uncovered = np.nonzero(~covered & eligible)[0]
-        cand = gap_candidates(uncovered, vis.vertices, vis.faces, view_distance, safety, rng)
+        fresh = np.nonzero(~covered & eligible & ~tried)[0]
+        if len(fresh) == 0:
+            break
+        pick = fresh if len(fresh) <= BATCH_FACETS else rng.choice(fresh, BATCH_FACETS, replace=False)
+        tried[pick] = True
+        before = int((covered & eligible).sum())
+        cand = gap_candidates(pick, vis.vertices, vis.faces, view_distance, safety, rng)
         if len(cand) == 0:
             stale += 1
             continue
-        seen = vis.visible_facets(cand.position, cand.direction)
+        # score the candidates by the uncovered facets they see (rays to those facets' vertices only),
+        # then measure in full only the ones taken
+        seen = vis.visible_facets(cand.position, cand.direction, among=uncovered)
+
         def gain():
-            return np.array([int((~covered[s] & eligible[s]).sum()) for s in seen])
+            return np.array([int((~covered[s]).sum()) for s in seen])
 
         gains = gain()
         picked_any = False
         # lazy greedy within the batch: take the best, discount the rest, repeat
-        while gains.size and gains.max() > 0 and share() < target:
+        while gains.size and gains.max() >= min_pick and share() < target:
             j = int(np.argmax(gains))
+            full = vis.visible_facets(cand.position[j], cand.direction[j])[0]
             added.append(cand.take([j]))
-            added_seen.append(seen[j])
-            covered[seen[j]] = True
+            added_seen.append(full)
+            covered[full] = True
             picked_any = True
             gains = gain()
             if time.perf_counter() >= deadline:
                 break
-        stale = 0 if picked_any else stale + 1
+        stale = 0 if picked_any and int((covered & eligible).sum()) - before >= min_gain else stale + 1
     return Viewpoints.concat(added), added_seen, rounds
 
 

@@ -11,12 +11,11 @@ viewpoint that cannot be reached safely is dropped and reported.
 
 from __future__ import annotations
 
-import heapq
-import math
 import time
 import itertools
 from dataclasses import dataclass
 
+import dijkstra3d
 import numpy as np
 from scipy import ndimage
 
@@ -28,7 +27,10 @@ RETRY_STEP_DEG = 10.0
 # and the detour stage connects what is left (deterministic limits; the clocks are only safety valves)
 MAX_TURNS_PER_BRANCH = 9
 MAX_TURNS_TOTAL = 120
-DETOUR_EXPANSIONS_TOTAL = 3_000_000
+# grid searches per plan (each well under 0.1 s on a 72-cell grid)
+DETOUR_SEARCHES_TOTAL = 3000
+# a blocked cell costs more than any path through free cells of a grid this size could
+BLOCKED_WEIGHT = 1e9
 
 
 @dataclass
@@ -188,11 +190,11 @@ class DetourPlanner:
         self.free = None
         self.refined = False
         self.calls = 0
-        self._offsets = None
+        self._field = None
         # bounded planning time: past the budget, unreachable viewpoints are dropped, not searched
         self.deadline = None
         self.budget_exhausted = False
-        self.expansions_left = DETOUR_EXPANSIONS_TOTAL
+        self.searches_left = DETOUR_SEARCHES_TOTAL
 
     def _build(self, exact_band: bool = False):
         """Free cells: the safety model's certified clearance bound at every cell centre is at least
@@ -216,6 +218,7 @@ class DetourPlanner:
         self.free = free.reshape(shape)
         # connected free space: a search between different components fails at once
         self.component, _ = ndimage.label(self.free, structure=np.ones((3, 3, 3), bool))
+        self._field = None
 
     def _cell(self, p):
         return tuple(np.clip(np.round((p - self.lo) / self.h).astype(int), 0, self.shape - 1))
@@ -235,10 +238,12 @@ class DetourPlanner:
             return None
         cen = self.lo + box * self.h
         order = np.argsort(np.linalg.norm(cen - p, axis=1))[:24]
-        ok = self.safety.segments_clear(np.broadcast_to(p, (len(order), 3)), cen[order])
-        for j, good in zip(order, ok):
-            if good:
-                return tuple(box[j])
+        # nearest first, a few at a time: the first certified one is the answer
+        for k in range(0, len(order), 6):
+            batch = order[k:k + 6]
+            ok = self.safety.segments_clear(np.broadcast_to(p, (len(batch), 3)), cen[batch])
+            if ok.any():
+                return tuple(box[batch[int(np.argmax(ok))]])
         return None
 
     def _via(self, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
@@ -261,10 +266,10 @@ class DetourPlanner:
                 return m[None]
         return None
 
-    def find(self, a: np.ndarray, b: np.ndarray, max_expansions: int = 60_000) -> np.ndarray | None:
+    def find(self, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
         """Intermediate waypoints (k, 3) of a safe polyline a -> ... -> b, or None."""
         self.calls += 1
-        if self.expansions_left <= 0 or (self.deadline is not None and time.perf_counter() > self.deadline):
+        if self.searches_left <= 0 or (self.deadline is not None and time.perf_counter() > self.deadline):
             self.budget_exhausted = True
             return None
         via = self._via(a, b)
@@ -272,74 +277,33 @@ class DetourPlanner:
             return via
         if self.free is None:
             self._build()
-        cells = self._search(a, b, max_expansions)
+        cells = self._search(a, b)
         if cells is None and not self.refined:
             # the conservative grid closes narrow passages: measure the band near the structure once
             self._build(exact_band=True)
-            cells = self._search(a, b, max_expansions)
+            cells = self._search(a, b)
         if cells is None:
             return None
         poly = np.vstack([a, self.lo + np.array(cells, dtype=np.float64) * self.h, b])
         return self._shortcut(poly)
 
-    def _search(self, a, b, max_expansions):
+    def _search(self, a, b):
         s, g = self._anchor(a), self._anchor(b)
         if s is None or g is None or self.component[s] != self.component[g]:
             return None
-        return self._astar(s, g, max_expansions)
+        return self._astar(s, g)
 
-    def _astar(self, s, g, max_expansions):
-        """Weighted A* (w = 1.5: a little longer than optimal, far fewer expansions; the string
-        pulling straightens the result) over flat arrays of the grid."""
-        nx, ny, nz = (int(x) for x in self.shape)
-        free = self.free.ravel()
-        if self._offsets is None:
-            offs = [(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1) if (dx, dy, dz) != (0, 0, 0)]
-            self._offsets = [(dx, dy, dz, (dx * ny + dy) * nz + dz, math.sqrt(dx * dx + dy * dy + dz * dz)) for dx, dy, dz in offs]
-        cost = np.full(nx * ny * nz, np.inf)
-        came = np.full(nx * ny * nz, -1, dtype=np.int64)
-        start = (s[0] * ny + s[1]) * nz + s[2]
-        goal = (g[0] * ny + g[1]) * nz + g[2]
-        gx, gy, gz = g
-        cost[start] = 0.0
-        heap = [(0.0, 0.0, start, s[0], s[1], s[2])]
-        max_expansions = min(max_expansions, self.expansions_left)
-        try:
-            return self._astar_loop(heap, cost, came, goal, gx, gy, gz, nx, ny, nz, free, max_expansions)
-        finally:
-            self.expansions_left -= self._last_expansions
-
-    def _astar_loop(self, heap, cost, came, goal, gx, gy, gz, nx, ny, nz, free, max_expansions):
-        expansions = 0
-        w = 1.5
-        self._last_expansions = 0
-        while heap and expansions < max_expansions:
-            _, c, cur, x, y, z = heapq.heappop(heap)
-            if cur == goal:
-                self._last_expansions = expansions
-                out = []
-                while cur != -1:
-                    out.append((cur // (ny * nz), (cur // nz) % ny, cur % nz))
-                    cur = came[cur]
-                return out[::-1]
-            if c > cost[cur]:
-                continue
-            expansions += 1
-            for dx, dy, dz, d_idx, step in self._offsets:
-                xx, yy, zz = x + dx, y + dy, z + dz
-                if xx < 0 or yy < 0 or zz < 0 or xx >= nx or yy >= ny or zz >= nz:
-                    continue
-                nb = cur + d_idx
-                if not free[nb]:
-                    continue
-                nc = c + step
-                if nc < cost[nb]:
-                    cost[nb] = nc
-                    came[nb] = cur
-                    hh = math.sqrt((xx - gx) ** 2 + (yy - gy) ** 2 + (zz - gz) ** 2)
-                    heapq.heappush(heap, (nc + w * hh, nc, nb, xx, yy, zz))
-        self._last_expansions = expansions
-        return None
+    def _astar(self, s, g):
+        """A* on the grid (dijkstra3d, C++: 26 neighbours, Euclidean steps, chessboard heuristic), with
+        blocked cells weighted past any free path: s and g are in one free component, so the shortest
+        path never uses them. (A Python A* here took 60-80 ms a search, seconds when the goal was far.)"""
+        if self._field is None:
+            self._field = np.where(self.free, np.float32(1.0), np.float32(BLOCKED_WEIGHT))
+        self.searches_left -= 1
+        path = dijkstra3d.dijkstra(self._field, s, g, connectivity=26, compass=True, anisotropy=(1.0, 1.0, 1.0))
+        if len(path) == 0 or not self.free[tuple(np.asarray(path, dtype=np.int64).T)].all():
+            return None
+        return [tuple(int(v) for v in c) for c in path]
 
     def _shortcut(self, poly: np.ndarray) -> np.ndarray | None:
         """Greedy string pulling: from each kept point jump to the farthest point with a certified segment."""

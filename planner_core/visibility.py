@@ -34,29 +34,39 @@ class VisibilityModel:
     def n_facets(self) -> int:
         return len(self.faces)
 
-    def visible_vertices(self, position: np.ndarray, direction: np.ndarray) -> np.ndarray:
-        rel = self.vertices - position
+    def visible_vertices(self, position: np.ndarray, direction: np.ndarray, only: np.ndarray | None = None) -> np.ndarray:
+        """Indices of the vertices seen from `position` looking along `direction` (among `only`, a
+        sorted index array, when given)."""
+        verts = self.vertices if only is None else self.vertices[only]
+        rel = verts - position
         dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
         along = rel @ direction
         cand = np.nonzero((dist <= self.max_range) & (along >= self.cos_half * dist) & (dist > 0))[0]
+        if only is not None:
+            cand = only[cand]
         if len(cand) == 0:
             return cand
         self.rays_cast += len(cand)
         occ = self.caster.occluded(np.broadcast_to(position, (len(cand), 3)), self.vertices[cand], self.end_margin)
         return cand[~occ]
 
-    def visible_facets(self, positions: np.ndarray, directions: np.ndarray) -> list[np.ndarray]:
-        """One sorted array of facet indices per viewpoint."""
+    def visible_facets(self, positions: np.ndarray, directions: np.ndarray,
+                       among: np.ndarray | None = None) -> list[np.ndarray]:
+        """One sorted array of facet indices per viewpoint; with `among` (facet indices), only those of
+        these facets that are seen (rays are cast to their vertices only)."""
+        only = None if among is None else np.unique(self.faces[among].ravel())
         out = []
         for p, d in zip(np.atleast_2d(positions), np.atleast_2d(directions)):
-            seen_v = self.visible_vertices(p, d)
+            seen_v = self.visible_vertices(p, d, only)
             if len(seen_v) == 0:
                 out.append(np.zeros(0, dtype=np.int64))
                 continue
             mask = np.zeros(len(self.vertices), dtype=np.int8)
             mask[seen_v] = 1
-            counts = self.incidence @ mask
-            out.append(np.nonzero(counts == 3)[0])
+            if among is None:
+                out.append(np.nonzero(self.incidence @ mask == 3)[0])
+            else:
+                out.append(np.sort(among[mask[self.faces[among]].sum(axis=1) == 3]))
         return out
 
 

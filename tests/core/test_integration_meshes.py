@@ -27,7 +27,7 @@ CASES = {
     "cgal_man.stl": ({"scale": 30.0}, 0.92),          # armpits, between the legs: gap filling stops short
     "eth_bigben.stl": ({}, TARGET),
     "eth_hoa_hakanaia.stl": ({}, TARGET),
-    "fg_coolingtower.stl": ({}, 0.55),                # open thick-walled shell: the inner wall is not reached
+    "fg_coolingtower.stl": ({}, 0.65),                # open thick-walled shell: much of the inner wall is not reached
     "fg_water_tower.stl": ({}, TARGET),
     "npm_bunny.stl": ({"scale": 3.0}, TARGET),
     "osrf_water_tower.stl": ({}, 0.58),               # 53 overlapping bodies, thin braces
