@@ -24,7 +24,7 @@ SORTIES = np.array([[31, 119, 180], [148, 103, 189], [23, 190, 207], [255, 127, 
 GAP_FILL = np.array([77, 85, 102], np.uint8)
 DETOUR = np.array([255, 127, 14], np.uint8)
 
-PAIRS_PER_CHUNK = 4_000_000
+ROWS_PER_CHUNK = 400_000     # (triangle, row) pairs per vectorised pass: bounded memory
 AZIMUTH_DEG, ELEVATION_DEG = -60.0, 25.0      # the fixed oblique view: from the south-east, above
 
 
@@ -61,45 +61,63 @@ class Canvas:
         return np.column_stack([x, y, p[:, 2]])
 
     def triangles(self, vertices: np.ndarray, faces: np.ndarray, colours: np.ndarray) -> None:
-        """Fill triangles with per-face RGB (float 0..255), nearest wins. Vectorised over (triangle, pixel)
-        pairs of each triangle's bounding box, so the cost is the boxes' area, not a loop per triangle."""
+        """Fill triangles with per-face RGB (float 0..255), nearest wins. Vectorised by scanline spans:
+        each (triangle, pixel row) pair gets the exact run of pixel centres inside it, so the cost is
+        the triangles' covered pixels (a large sliver costs its area, not its bounding box)."""
         s = self.project(vertices)[faces]                       # (m, 3 corners, xyz)
-        x0 = np.clip(np.floor(s[:, :, 0].min(axis=1)), 0, self.w).astype(np.int64)
-        x1 = np.clip(np.ceil(s[:, :, 0].max(axis=1)), 0, self.w).astype(np.int64)
-        y0 = np.clip(np.floor(s[:, :, 1].min(axis=1)), 0, self.h).astype(np.int64)
-        y1 = np.clip(np.ceil(s[:, :, 1].max(axis=1)), 0, self.h).astype(np.int64)
-        bw, bh = x1 - x0, y1 - y0
-        (a, b, c) = (s[:, 0], s[:, 1], s[:, 2])
+        a, b, c = s[:, 0], s[:, 1], s[:, 2]
         area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-        keep = np.flatnonzero((bw > 0) & (bh > 0) & (np.abs(area) > 1e-12))
-        # in chunks of pairs so a mesh of big triangles stays within memory
-        cum = np.cumsum((bw * bh)[keep])
+        y0 = np.clip(np.ceil(s[:, :, 1].min(axis=1) - 0.5), 0, self.h).astype(np.int64)
+        y1 = np.clip(np.floor(s[:, :, 1].max(axis=1) - 0.5) + 1, 0, self.h).astype(np.int64)
+        keep = np.flatnonzero((y1 > y0) & (np.abs(area) > 1e-12))
+        # depth as a plane over the screen: z = zx * x + zy * y + z0
+        e1, e2 = b - a, c - a
+        inv = 1.0 / np.where(np.abs(area) > 1e-12, area, 1.0)
+        zx = (e1[:, 2] * e2[:, 1] - e2[:, 2] * e1[:, 1]) * inv
+        zy = (e2[:, 2] * e1[:, 0] - e1[:, 2] * e2[:, 0]) * inv
+        z0 = a[:, 2] - zx * a[:, 0] - zy * a[:, 1]
+        rows = (y1 - y0)[keep]
+        cum = np.cumsum(rows)
         start = 0
         while start < len(keep):
             before = cum[start - 1] if start else 0
-            stop = max(int(np.searchsorted(cum, before + PAIRS_PER_CHUNK, side="right")), start + 1)
-            self._fill(keep[start:stop], s, x0, y0, bw, bh, area, colours)
+            stop = max(int(np.searchsorted(cum, before + ROWS_PER_CHUNK, side="right")), start + 1)
+            tris = keep[start:stop]
+            self._spans(tris, s, y0, y1, zx, zy, z0, colours)
             start = stop
 
-    def _fill(self, tris, s, x0, y0, bw, bh, area, colours) -> None:
-        counts = bw[tris] * bh[tris]
-        t = np.repeat(tris, counts)
-        k = np.arange(len(t)) - np.repeat(np.cumsum(counts) - counts, counts)
-        px = x0[t] + k % bw[t]
-        py = y0[t] + k // bw[t]
-        cx, cy = px + 0.5, py + 0.5
-        a, b, c = s[t, 0], s[t, 1], s[t, 2]
-        inv = 1.0 / area[t]
-        w0 = ((b[:, 0] - cx) * (c[:, 1] - cy) - (b[:, 1] - cy) * (c[:, 0] - cx)) * inv
-        w1 = ((c[:, 0] - cx) * (a[:, 1] - cy) - (c[:, 1] - cy) * (a[:, 0] - cx)) * inv
-        w2 = 1.0 - w0 - w1
-        eps = -1e-6    # shared edges: a pixel centre on an edge belongs to both, never to neither
-        inside = (w0 >= eps) & (w1 >= eps) & (w2 >= eps)
-        t, pix = t[inside], (py * self.w + px)[inside]
-        z = (w0[inside] * a[inside, 2] + w1[inside] * b[inside, 2] + w2[inside] * c[inside, 2])
+    def _spans(self, tris, s, y0, y1, zx, zy, z0, colours) -> None:
+        n = (y1 - y0)[tris]
+        t = np.repeat(tris, n)
+        py = y0[t] + np.arange(len(t)) - np.repeat(np.cumsum(n) - n, n)
+        cy = py + 0.5
+        # the x range where the row's centre line is inside: intersect with each of the three edges
+        lo = np.full(len(t), -np.inf)
+        hi = np.full(len(t), np.inf)
+        for i, j in ((0, 1), (1, 2), (2, 0)):
+            p, q = s[t, i], s[t, j]
+            dy = q[:, 1] - p[:, 1]
+            crosses = ((p[:, 1] <= cy) & (cy <= q[:, 1])) | ((q[:, 1] <= cy) & (cy <= p[:, 1]))
+            flat = np.abs(dy) < 1e-12
+            x = p[:, 0] + (cy - p[:, 1]) * (q[:, 0] - p[:, 0]) / np.where(flat, 1.0, dy)
+            # a flat edge on the row contributes its two ends
+            xa = np.where(flat, np.minimum(p[:, 0], q[:, 0]), x)
+            xb = np.where(flat, np.maximum(p[:, 0], q[:, 0]), x)
+            lo = np.where(crosses, np.minimum(np.where(np.isinf(lo), xa, lo), xa), lo)
+            hi = np.where(crosses, np.maximum(np.where(np.isinf(hi), xb, hi), xb), hi)
+        valid = np.isfinite(lo) & np.isfinite(hi)
+        # pixel centres x + 0.5 within [lo, hi] (a hair wider, so shared edges leave no gaps)
+        x0 = np.clip(np.ceil(lo - 0.5 - 1e-6), 0, self.w).astype(np.int64)
+        x1 = np.clip(np.floor(hi - 0.5 + 1e-6) + 1, 0, self.w).astype(np.int64)
+        width = np.where(valid, np.maximum(x1 - x0, 0), 0)
+        k = np.repeat(np.arange(len(t)), width)
+        px = x0[k] + np.arange(len(k)) - np.repeat(np.cumsum(width) - width, width)
+        tt, yy = t[k], py[k]
+        z = zx[tt] * (px + 0.5) + zy[tt] * (yy + 0.5) + z0[tt]
+        pix = yy * self.w + px
         np.minimum.at(self.depth, pix, z)
         win = z <= self.depth[pix]
-        self.rgb.reshape(-1, 3)[pix[win]] = colours[t[win]].astype(np.uint8)
+        self.rgb.reshape(-1, 3)[pix[win]] = colours[tt[win]].astype(np.uint8)
 
     def polyline(self, points: np.ndarray, colour, width: int = 2, bias: float = 0.0, colours=None) -> None:
         """Depth-tested line through `points` (or per-segment `colours`); `bias` metres toward the eye so a

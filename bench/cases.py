@@ -35,7 +35,8 @@ def _subdivided(mesh: trimesh.Trimesh, target: int) -> trimesh.Trimesh:
 
 
 def case_names() -> list[str]:
-    return [p.name for p in sorted(MESHES.glob("*.stl"))] + ["bunny_100k", "bunny_500k", "wind_turbine", "paper_bigben"]
+    return ([p.name for p in sorted(MESHES.glob("*.stl"))]
+            + ["sample_tower_two_arms", "bunny_100k", "bunny_500k", "wind_turbine", "paper_bigben"])
 
 
 def build(name: str) -> tuple[trimesh.Trimesh, dict]:
@@ -48,6 +49,8 @@ def build(name: str) -> tuple[trimesh.Trimesh, dict]:
         base = trimesh.load(MESHES / "npm_bunny.stl", process=False)
         base = trimesh.Trimesh(np.asarray(base.vertices) * 3.0, base.faces, process=False)
         return _subdivided(base, 100_000 if name.endswith("100k") else 500_000), {}
+    if name == "sample_tower_two_arms":      # the bundled sample, about 20k triangles
+        return trimesh.load(REPO / "samples" / "tower_two_arms.stl", process=False), {}
     if name == "wind_turbine":
         from planner_core.synthetic import wind_turbine
         return wind_turbine(), {}

@@ -7,6 +7,7 @@ This machine has 2 shared, noisy cores: compare ratios within one run, not acros
 from __future__ import annotations
 
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -36,6 +37,7 @@ def main(argv: list[str]) -> int:
     RESULTS.mkdir(exist_ok=True)
     meta = {"command": COMMAND, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "machine": f"{platform.machine()}, {platform.python_version()}, 2 shared cores",
+            "load_average_at_end": [round(x, 2) for x in os.getloadavg()],
             "paper_table4_bigben": PAPER_BIGBEN}
     (RESULTS / "planner.json").write_text(json.dumps({"meta": meta, "cases": rows}, indent=1))
     (RESULTS / "planner.md").write_text(_markdown(meta, rows))
@@ -68,6 +70,32 @@ def _markdown(meta, rows) -> str:
                 f"| paper, Table 4 | 8,668 | {p['coverage']:.2%} | {p['viewpoints']} | {p['path_length']} | {p['time_s']} |",
                 f"| spiral-inspect | {paper['triangles']} | {paper['coverage']:.2%} | {paper['viewpoints']} | "
                 f"{paper['path_length']:.2f} | {paper['time_s']:.2f} |"]
+    by = {r["mesh"]: r for r in rows if "error" not in r}
+    checks = []
+
+    def check(label, ok, figure):
+        checks.append(f"| {label} | {figure} | {'met' if ok else '**not met**'} |")
+
+    if "sample_tower_two_arms" in by:
+        r = by["sample_tower_two_arms"]
+        check("<= 0.5 s for 20k triangles (sample)", r["time_s"] <= 0.5, f"{r['time_s']:.2f} s ({r['triangles']} triangles)")
+    if "bunny_100k" in by:
+        r = by["bunny_100k"]
+        check("<= 1.5 s for 100k triangles", r["time_s"] <= 1.5, f"{r['time_s']:.2f} s")
+    if "bunny_500k" in by:
+        r = by["bunny_500k"]
+        check("<= 6 s and <= 2 GB for 500k triangles", r["time_s"] <= 6 and r["peak_rss_mb"] <= 2048,
+              f"{r['time_s']:.2f} s, {r['peak_rss_mb']:.0f} MB")
+    worst = max((r["visibility_ms_per_viewpoint_per_100k"] for r in by.values()), default=None)
+    if worst is not None:
+        check("visibility <= 10 ms per viewpoint per 100k facets (worst case)", worst <= 10, f"{worst:.2f} ms")
+    if paper:
+        check("paper case: coverage >= 99.5%, path <= 524 m", paper["coverage"] >= 0.995 and paper["path_length"] <= 524.04,
+              f"{paper['coverage']:.2%}, {paper['path_length']:.1f} m")
+    if checks:
+        out += ["", "## Targets (issue 2)", "", f"Load average at the end of the run: {meta.get('load_average_at_end')} "
+                "(2 cores: above 2, the cores were shared with other work).", "",
+                "| target | measured | |", "|---|---|---|"] + checks
     return "\n".join(out) + "\n"
 
 
