@@ -104,3 +104,20 @@ def _parity_vote(grid: Occupancy, caster: RayCaster) -> np.ndarray:
         inside_votes += np.transpose(full_in, order).astype(np.int8)
         valid_votes += np.transpose(full_valid, order).astype(np.int8)
     return (inside_votes * 2 > valid_votes) & (valid_votes > 0)
+
+
+def oriented_facets(vertices: np.ndarray, faces: np.ndarray, occ: Occupancy, ground_z: float,
+                    safe_distance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per facet: the outward unit normal (judged by the occupancy, so badly wound meshes come out
+    right), the centre, and whether the air cannot see it: resting on the ground, or facing down below
+    the lowest flyable altitude (a camera above sees only its back)."""
+    tri = vertices[faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    centre = tri.mean(axis=1)
+    inward = occ.occupied(centre + normal * 1.5 * occ.voxel) & ~occ.occupied(centre - normal * 1.5 * occ.voxel)
+    normal[inward] *= -1
+    top = tri[:, :, 2].max(axis=1)
+    extent = float(np.max(vertices.max(axis=0) - vertices.min(axis=0)))
+    ground = (top <= ground_z + 1e-3 * extent) | ((top < ground_z + safe_distance) & (normal[:, 2] < -0.5))
+    return normal, centre, ground

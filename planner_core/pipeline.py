@@ -11,7 +11,7 @@ import pydantic
 from .coverage import fill_gaps, prune_route
 from .errors import InputError, PlanningFailed
 from .load import LoadedMesh, load_mesh
-from .occupancy import auto_voxel_size, build_occupancy
+from .occupancy import auto_voxel_size, build_occupancy, oriented_facets
 from .params import PlanParams
 from .raycast import RayCaster
 from .route import DetourPlanner, RouteBuilder, Stop, cheapest_insertion, finalize
@@ -99,18 +99,7 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     # 2. occupancy and skeleton
     caster = RayCaster(V, F)
     occ = build_occupancy(V, F, voxel, caster)
-    # facets the air cannot see: resting on the ground, or facing down below the lowest flyable
-    # altitude (a camera above sees only their back); outward normals come from the occupancy, so
-    # badly wound meshes are judged right
-    tri = V[F]
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-    centre = tri.mean(axis=1)
-    inward = occ.occupied(centre + normal * 1.5 * voxel) & ~occ.occupied(centre - normal * 1.5 * voxel)
-    normal[inward] *= -1
-    top = tri[:, :, 2].max(axis=1)
-    ground_facets = (top <= ground_z + 1e-3 * float(np.max(surface.extents))) | \
-                    ((top < ground_z + params.safe_distance) & (normal[:, 2] < -0.5))
+    _, _, ground_facets = oriented_facets(V, F, occ, ground_z, params.safe_distance)
     inspectable = ~ground_facets
     done("occupancy")
     skeleton = extract_skeleton(occ, params.view_distance)
