@@ -175,9 +175,28 @@ class SafetyModel:
             ok[sl] = ~occ.any(axis=1)
         return ok
 
+    @staticmethod
+    def piece_bound(da: np.ndarray, db: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """Certified lower bound of the clearance along a straight piece of length h whose ends have
+        clearances da, db (or lower bounds of them). The open balls of radius da and db about the
+        ends hold no surface, so no point of the piece is nearer the surface than the edge of their
+        union: the circle where the two spheres meet (radius r, at p from the first end), or the
+        nearer end where that circle lies beyond the piece; a gap between the balls gives only the
+        1-Lipschitz bound (da + db - h) / 2. Along a wall at constant clearance D this is
+        D - h^2 / (8 D) instead of D - h / 2, so far fewer bisections reach a tolerance."""
+        da, db, h = np.asarray(da, float), np.asarray(db, float), np.asarray(h, float)
+        lips = (da + db - h) / 2.0
+        hh = np.maximum(h, 1e-12)
+        p = (hh * hh + da * da - db * db) / (2.0 * hh)
+        r2 = da * da - p * p
+        circle = (p > 0.0) & (p < h) & (r2 > 0.0)
+        union = np.where(circle, np.sqrt(np.maximum(r2, 0.0)), np.minimum(da, db))
+        union = np.where(h < da + db, union, lips)
+        return np.maximum(union, lips)
+
     def min_clearance(self, path: np.ndarray, tol: float | None = None) -> float:
         """Least distance of the flown polyline from the structure, within `tol`: branch and bound
-        on the 1-Lipschitz bound (pieces whose lower bound cannot beat the best found are dropped).
+        on piece_bound (pieces whose lower bound cannot beat the best found are dropped).
         Values past 10 x safe_distance are reported as that cap."""
         path = np.asarray(path, dtype=np.float64)
         cap = 10.0 * self.safe_distance
@@ -195,7 +214,7 @@ class SafetyModel:
         best = min(cap, float(min(da.min(), db.min())))
         for _ in range(60):
             h = np.linalg.norm(pb - pa, axis=1)
-            live = (da + db - h) / 2.0 < best - tol
+            live = self.piece_bound(da, db, h) < best - tol
             if not live.any():
                 break
             pa, pb, da, db = pa[live], pb[live], da[live], db[live]

@@ -127,6 +127,37 @@ def test_clearance_matches_fcl_and_segments_are_certified():
     assert not through[0] and not grazing[0] and clear[0] and not below[0]
 
 
+def test_piece_bound_is_a_lower_bound_and_min_clearance_of_an_orbit_is_cheap():
+    """SafetyModel.piece_bound never exceeds the true clearance along a piece (fcl, densely sampled),
+    and a polygonal orbit at constant clearance is measured to tol without bisecting to tol (the
+    1-Lipschitz bound alone needed ~150k exact queries on such a path)."""
+    mesh = synthetic.tower(height=40, radius=3)
+    V, F, caster, occ, _ = _prep(mesh)
+    safety = SafetyModel(V, F, occ, safe_distance=2.0, ground_z=0.0)
+    ref = FclClearance(mesh)
+    rng = np.random.default_rng(7)
+    a = rng.uniform([-15, -15, 3], [15, 15, 45], size=(60, 3))
+    b = a + rng.normal(size=(60, 3)) * rng.uniform(0.5, 12.0, size=(60, 1))
+    keep = ~occ.occupied(a) & ~occ.occupied(b)
+    a, b = a[keep], b[keep]
+    da, db = safety.distance(a, 50.0), safety.distance(b, 50.0)
+    bound = safety.piece_bound(da, db, np.linalg.norm(b - a, axis=1))
+    for p, q, lb in zip(a, b, bound):
+        true = min(ref.point_distance(p + (q - p) * t) for t in np.linspace(0.0, 1.0, 201))
+        assert lb <= true + 1e-6, f"bound {lb:.4f} above the clearance {true:.4f} of {p} -> {q}"
+    # a wall at constant clearance: second order in h, not first
+    assert safety.piece_bound(np.array([6.0]), np.array([6.0]), np.array([2.0]))[0] == pytest.approx(np.sqrt(35.0))
+    assert safety.piece_bound(np.array([1.0]), np.array([1.0]), np.array([3.0]))[0] == pytest.approx(-0.5)
+    # a 24-gon orbit 9 m from the axis, 8 layers
+    ang = np.linspace(0.0, 2 * np.pi, 25)
+    path = np.vstack([np.column_stack([9 * np.cos(ang), 9 * np.sin(ang), np.full(25, z)]) for z in range(4, 44, 5)])
+    safety.queries = 0
+    got = safety.min_clearance(path)
+    expect = ref.path_min_distance(path, 0.02)
+    assert got == pytest.approx(expect, abs=3e-3)
+    assert safety.queries < 20_000
+
+
 def test_visibility_sees_the_near_face_not_the_far_one():
     box = synthetic.box_building(width=20, depth=12, height=30)
     V, F = np.asarray(box.vertices), np.asarray(box.faces)
