@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install run plan test bench bench-service system-deps clean
+.PHONY: install run plan test bench bench-peers bench-service system-deps clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,10 @@ test: install system-deps
 
 bench: install
 	$(PY) -m bench.run_planner
+
+# ours beside a QGroundControl-style structure scan and a two-stage planner (set cover + LKH), every shared mesh
+bench-peers: install
+	$(PY) -m bench.run_peers
 
 # service overhead, GET latency under load, plans per minute (starts its own stacks; needs Postgres + Redis)
 bench-service: install system-deps
