@@ -48,6 +48,9 @@ def build(name: str) -> tuple[trimesh.Trimesh, dict]:
         base = trimesh.load(MESHES / "npm_bunny.stl", process=False)
         base = trimesh.Trimesh(np.asarray(base.vertices) * 3.0, base.faces, process=False)
         return _subdivided(base, 100_000 if name.endswith("100k") else 500_000), {}
+    if name == "tiny_tower":                   # not a benchmark case: the tests' quick one (tests/bench)
+        from planner_core.synthetic import tower
+        return tower(height=14.0, radius=1.5, sections=24), {"view_distance": 6.0, "safe_distance": 1.0, "curve_step": 1.0}
     if name == "wind_turbine":
         from planner_core.synthetic import wind_turbine
         return wind_turbine(), {}

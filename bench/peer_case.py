@@ -11,6 +11,7 @@ REPEATS timed runs per method, fewer when a method's runs pass REPEAT_BUDGET_S; 
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import sys
 import time
@@ -24,7 +25,8 @@ from planner_core.params import PlanParams
 from bench.baselines import plan_structure_scan, plan_two_stage
 from bench.cases import build
 
-REPEATS = 3
+REPEATS = int(os.environ.get("PEERS_REPEATS", "3"))     # the tests run 1, without the warm-up
+WARM_UP = os.environ.get("PEERS_WARM_UP", "1") != "0"
 REPEAT_BUDGET_S = 25.0
 KEYS = ("coverage", "coverage_area", "viewpoints", "path_length", "min_clearance")
 
@@ -59,7 +61,8 @@ def warm_up() -> None:
 
 
 def main(name: str, methods: list[str]) -> None:
-    warm_up()
+    if WARM_UP:
+        warm_up()
     mesh, kw = build(name)
     params = PlanParams(**kw)
     loaded = planner_core.load_mesh(mesh, params)

@@ -17,7 +17,8 @@ from pathlib import Path
 
 from bench.cases import case_names
 
-RESULTS = Path(__file__).resolve().parent / "results"
+REPO = Path(__file__).resolve().parent.parent
+RESULTS = REPO / "bench" / "results"
 COMMAND = "make bench-peers  (python -m bench.run_peers)"
 SKIP = {"bunny_100k", "bunny_500k"}          # too slow for the peers run; pass them by name to include
 CASE_TIMEOUT_S = 300
@@ -37,7 +38,7 @@ def main(argv: list[str]) -> int:
         t = time.perf_counter()
         try:
             r = subprocess.run([sys.executable, "-m", "bench.peer_case", name], capture_output=True, text=True,
-                               timeout=CASE_TIMEOUT_S)
+                               timeout=CASE_TIMEOUT_S, cwd=REPO)
         except subprocess.TimeoutExpired:
             rows.append({"mesh": name, "error": f"timed out after {CASE_TIMEOUT_S} s"})
             print(f"{name}: timed out", file=sys.stderr)
@@ -57,14 +58,21 @@ def main(argv: list[str]) -> int:
             "machine": f"{platform.machine()}, {platform.python_version()}, 2 shared noisy cores",
             "wall_s": round(time.perf_counter() - started, 1)}
     RESULTS.mkdir(exist_ok=True)
-    doc = {"meta": meta, "meshes": [
-        {"mesh": r["mesh"], "triangles": r.get("triangles"), "kind": r.get("kind"), "params": r.get("params"),
-         "camera": r.get("camera"), "methods": r.get("methods", {}), **({"error": r["error"]} if "error" in r else {})}
-        for r in rows]}
+    doc = document(rows, meta)
     (RESULTS / "peers.json").write_text(json.dumps(doc, indent=1, default=float))
     (RESULTS / "peers.md").write_text(markdown(doc))
     print(f"wrote {RESULTS / 'peers.md'} and peers.json in {meta['wall_s']:.0f} s")
     return 0
+
+
+def document(rows: list[dict], meta: dict) -> dict:
+    """peers.json: {"meta", "meshes": [{"mesh", "triangles", "kind", "params", "camera", "methods": {method: M}}]}
+    with M the figures bench.peer_case printed for that method (or {"error"})."""
+    return {"meta": meta, "meshes": [
+        {"mesh": r["mesh"], "triangles": r.get("triangles"), "kind": r.get("kind", KIND.get(r["mesh"], "other")),
+         "params": r.get("params"), "camera": r.get("camera"), "methods": r.get("methods", {}),
+         **({"error": r["error"]} if "error" in r else {})}
+        for r in rows]}
 
 
 def _ratio(a, b):

@@ -1,0 +1,175 @@
+"""The peers of issue 7, checked independently of planner_core's safety and visibility code.
+
+Both baselines plan a small synthetic tower; python-fcl measures their clearance and trimesh's ray
+queries recount their coverage (tests/core/independent.py), and the JSON row of bench.peer_case and
+the document bench.run_peers writes have the shape the issue asks for. Negative controls show that
+each check can fail.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+import planner_core
+from bench import run_peers
+from bench.baselines import plan_structure_scan, plan_two_stage
+from bench.baselines.structure_scan import camera_footprint
+from planner_core import synthetic
+from planner_core.params import PlanParams
+from tests.conftest import REPO
+from tests.core.independent import FclClearance, recount_visible
+
+PARAMS = dict(view_distance=6.0, safe_distance=1.0, curve_step=1.0)
+M_KEYS = {"coverage", "coverage_area", "viewpoints", "path_length", "time_s", "min_clearance"}
+
+
+@pytest.fixture(scope="module")
+def case():
+    mesh = synthetic.tower(height=14.0, radius=1.5, sections=24)
+    params = PlanParams(**PARAMS)
+    loaded = planner_core.load_mesh(mesh, params)
+    surface = trimesh.Trimesh(np.asarray(loaded.surface.vertices), np.asarray(loaded.surface.faces), process=False)
+    return loaded, params, surface, FclClearance(surface)
+
+
+@pytest.fixture(scope="module")
+def results(case):
+    loaded, params, _, _ = case
+    return {"structure_scan": plan_structure_scan(loaded, params),
+            "two_stage": plan_two_stage(loaded, params)}
+
+
+def _clearance_ok(fcl_check: FclClearance, path: np.ndarray, safe: float, ground: float) -> tuple[bool, str]:
+    if path[:, 2].min() < ground + safe - 1e-6:
+        return False, f"flies at z {path[:, 2].min():.3f}, below ground + safe_distance"
+    spacing = safe / 10.0
+    d_min = fcl_check.path_min_distance(path, spacing)
+    if d_min < safe - spacing / 2.0 - 1e-3:
+        return False, f"sampled path comes within {d_min:.3f} m"
+    for a, b in zip(path[:-1], path[1:]):
+        if fcl_check.segment_collides(a, b, safe * 0.995):
+            return False, f"segment {a} -> {b} is too close"
+    return True, ""
+
+
+@pytest.mark.parametrize("method", ["structure_scan", "two_stage"])
+def test_path_keeps_safe_distance(method, case, results):
+    _, params, surface, fcl_check = case
+    r = results[method]
+    assert len(r.positions) > 0 and len(r.path) >= len(r.positions)
+    ok, why = _clearance_ok(fcl_check, r.path, params.safe_distance, float(surface.bounds[0][2]))
+    assert ok, f"{method}: {why}"
+    assert r.stats["min_clearance"] >= params.safe_distance - 1e-3
+    # every photo viewpoint is a point of the flown path, in flight order
+    j = 0
+    for p in r.positions:
+        while j < len(r.path) and not np.allclose(r.path[j], p, atol=1e-9):
+            j += 1
+        assert j < len(r.path), f"{method}: viewpoint {p} is not flown (in order)"
+    length = float(np.linalg.norm(np.diff(r.path, axis=0), axis=1).sum())
+    assert r.stats["path_length"] == pytest.approx(length, rel=1e-9)
+
+
+def test_clearance_check_can_fail(case, results):
+    """Negative control: the same path pulled to a quarter of its distance from the tower's axis (0.4 m
+    from its wall, safe_distance 1 m) is caught."""
+    _, params, surface, fcl_check = case
+    path = results["structure_scan"].path.copy()
+    path[:, :2] *= 0.25
+    ok, _ = _clearance_ok(fcl_check, path, params.safe_distance, float(surface.bounds[0][2]))
+    assert not ok
+
+
+@pytest.mark.parametrize("method", ["structure_scan", "two_stage"])
+def test_reported_coverage_matches_independent_recount(method, case, results):
+    _, params, surface, _ = case
+    r = results[method]
+    covered = recount_visible(surface, r.positions, r.directions, params.fov_deg, params.effective_max_range)
+    n = len(surface.faces)
+    reported = round(r.stats["coverage"] * n)
+    assert abs(int(covered.sum()) - reported) <= max(3, 0.002 * n), f"recount {covered.sum()} vs reported {reported}"
+    area = surface.area_faces
+    assert r.stats["coverage_area"] == pytest.approx(area[covered].sum() / area.sum(), abs=0.01)
+    assert r.stats["viewpoints"] == len(r.positions)
+    assert np.allclose(np.linalg.norm(r.directions, axis=1), 1.0)
+
+
+def test_recount_can_fail(case, results):
+    """Negative control: half the two-stage viewpoints recount to visibly less than reported."""
+    _, params, surface, _ = case
+    r = results["two_stage"]
+    half = slice(0, max(1, len(r.positions) // 2))
+    covered = recount_visible(surface, r.positions[half], r.directions[half], params.fov_deg, params.effective_max_range)
+    assert round(r.stats["coverage"] * len(surface.faces)) - int(covered.sum()) > max(3, 0.002 * len(surface.faces))
+
+
+def test_two_stage_reaches_its_target(case, results):
+    _, params, _, _ = case
+    s = results["two_stage"].stats
+    assert s["unreachable_dropped"] == 0
+    assert s["coverage_inspectable"] >= params.coverage_target
+
+
+def test_structure_scan_layers_follow_the_camera_calculator(case, results):
+    """QGC's CameraCalc: layer height and photo spacing = footprint x (1 - 70 % overlap); layers span
+    from the lowest flyable altitude to above the top; orbits at view_distance off the outline."""
+    loaded, params, surface, _ = case
+    r = results["structure_scan"]
+    side = camera_footprint(params)
+    assert r.stats["layer_height"] == pytest.approx(side * 0.3)
+    assert r.stats["photo_spacing"] == pytest.approx(side * 0.3)
+    z = np.unique(np.round(r.positions[:, 2], 6))
+    assert z.min() == pytest.approx(float(surface.bounds[0][2]) + params.safe_distance)
+    assert np.allclose(np.diff(z), r.stats["layer_height"])
+    assert z.max() + r.stats["layer_height"] / 2.0 >= surface.bounds[1][2] - 1e-6
+    # the tower is a 24-gon prism of circumradius 1.5 on the z axis: the flight polygon is its outline
+    # offset by view_distance with mitred corners, so every photo lies between the offset inradius and
+    # the offset corner, looking horizontally inward
+    radial = np.linalg.norm(r.positions[:, :2], axis=1)
+    assert radial.min() >= 1.5 * math.cos(math.pi / 24) + params.view_distance - 1e-6
+    assert radial.max() <= 1.5 + params.view_distance / math.cos(math.pi / 24) + 1e-6
+    assert np.allclose(r.directions[:, 2], 0.0)
+    assert np.all(np.einsum("ij,ij->i", r.directions[:, :2], -r.positions[:, :2]) > 0)
+
+
+def _check_row(row: dict, name: str):
+    assert row["mesh"] == name and isinstance(row["triangles"], int) and row["triangles"] > 0
+    assert set(row["methods"]) == {"spiral", "structure_scan", "two_stage"}
+    for m, s in row["methods"].items():
+        assert "error" not in s, f"{m}: {s.get('error')}"
+        assert M_KEYS <= set(s), f"{m} lacks {M_KEYS - set(s)}"
+        assert 0.0 < s["coverage"] <= 1.0 and 0.0 < s["coverage_area"] <= 1.0
+        assert isinstance(s["viewpoints"], int) and s["viewpoints"] > 0
+        assert s["path_length"] > 0 and s["time_s"] > 0
+        assert s["min_clearance"] >= 1.0 - 1e-3          # safe_distance of the case
+
+
+def test_peer_case_json_row_and_results_document():
+    """bench.peer_case, in its own process as bench.run_peers runs it, prints one JSON row; the
+    document run_peers makes of it is {"meshes": [{"mesh", "triangles", "methods": {spiral,
+    structure_scan, two_stage: M}}]} and its markdown has the ratios."""
+    name = "tiny_tower"
+    env = {**os.environ, "PEERS_REPEATS": "1", "PEERS_WARM_UP": "0"}
+    r = subprocess.run([sys.executable, "-m", "bench.peer_case", name], capture_output=True, text=True,
+                       cwd=REPO, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    row = json.loads(r.stdout.strip().splitlines()[-1])
+    _check_row(row, name)
+    assert row["methods"]["spiral"]["times_s"] and len(row["methods"]["two_stage"]["times_s"]) == 1
+
+    doc = json.loads(json.dumps(run_peers.document([row], {"command": "test", "date": "now", "machine": "this",
+                                                           "wall_s": 1.0})))
+    assert set(doc) == {"meta", "meshes"} and [m["mesh"] for m in doc["meshes"]] == [name]
+    _check_row(doc["meshes"][0], name)
+    md = run_peers.markdown(doc)
+    assert "## Ratios ours / baseline per mesh" in md and f"| {name} |" in md
+    sp, ts = row["methods"]["spiral"], row["methods"]["two_stage"]
+    assert f"{ts['time_s'] / sp['time_s']:.1f}x" in md
