@@ -36,7 +36,8 @@ def run_spiral(loaded, params):
     plan = planner_core.plan(loaded, params)
     dt = time.perf_counter() - t
     s = plan.stats
-    extra = {k: s[k] for k in ("coverage_inspectable", "detours", "unreachable_dropped", "unsafe_dropped") if k in s}
+    extra = {k: s[k] for k in ("coverage_inspectable", "detours", "unreachable_dropped", "unsafe_dropped",
+                               "gap_fill_viewpoints", "timings", "warnings") if k in s}
     return {**{k: s[k] for k in KEYS}, **extra, "time_s": dt}, plan.route.path
 
 

@@ -31,6 +31,11 @@ KIND = {"eth_bigben.stl": "tower", "paper_bigben": "tower", "osrf_water_tower.st
 
 
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["--markdown"]:       # re-render peers.md from peers.json (e.g. after editing peers_notes.md)
+        doc = json.loads((RESULTS / "peers.json").read_text())
+        (RESULTS / "peers.md").write_text(markdown(doc))
+        print(f"wrote {RESULTS / 'peers.md'} from peers.json of {doc['meta']['date']}")
+        return 0
     names = argv or [n for n in case_names() if n not in SKIP]
     rows = []
     started = time.perf_counter()
@@ -91,7 +96,9 @@ def targets(row) -> dict:
     if "coverage" in sp and "coverage" in ss:
         out["structure_scan"] = {"coverage_gap": sp["coverage"] - ss["coverage"],
                                  "path_ratio": _ratio(sp["path_length"], ss["path_length"]),
-                                 "met": bool(sp["coverage"] > ss["coverage"] and sp["path_length"] <= ss["path_length"])}
+                                 "met": bool(sp["coverage"] > ss["coverage"] and sp["path_length"] <= ss["path_length"]),
+                                 # the same facets seen (e.g. both 100 %) on no longer a path: not "higher", so not met
+                                 "tie": bool(sp["coverage"] == ss["coverage"] and sp["path_length"] <= ss["path_length"])}
     return out
 
 
@@ -130,6 +137,7 @@ def markdown(doc) -> str:
             "time ours/scan | coverage vs scan | path ours/scan | scan target |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
     met = {"two_stage": [0, 0], "structure_scan": [0, 0]}
+    ties = 0
     for r in rows:
         if "error" in r:
             continue
@@ -148,14 +156,16 @@ def markdown(doc) -> str:
         if "structure_scan" in tg:
             t = tg["structure_scan"]
             cells += [f"{_ratio(sp['time_s'], ss['time_s']):.3f}", f"{100 * t['coverage_gap']:+.2f}", f"{t['path_ratio']:.2f}",
-                      "met" if t["met"] else "**not met**"]
+                      "met" if t["met"] else "not met (same coverage, shorter path)" if t["tie"] else "**not met**"]
             if r["kind"] in ("tower", "statue"):
                 met["structure_scan"][0] += t["met"]; met["structure_scan"][1] += 1
+                ties += t["tie"]
         else:
             cells += ["-"] * 4
         out.append("| " + " | ".join(cells) + " |")
     out += ["", f"Towers and statues: two-stage target met on {met['two_stage'][0]} of {met['two_stage'][1]}, "
-                f"structure-scan target met on {met['structure_scan'][0]} of {met['structure_scan'][1]}.", ""]
+                f"structure-scan target met on {met['structure_scan'][0]} of {met['structure_scan'][1]} "
+                f"(on {ties} more ours sees the same facets as the scan, e.g. both 100 %, on a shorter path).", ""]
     notes = RESULTS / "peers_notes.md"
     if notes.exists():
         out += [notes.read_text().rstrip(), ""]
