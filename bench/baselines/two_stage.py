@@ -8,8 +8,9 @@
    many; at least 300 and at most `max_candidates` (the time budget of this stage).
 2. Viewpoint selection: lazy greedy set cover of the inspectable facets (the same facets our
    planner's coverage_target counts) until coverage_target, or until no candidate adds a facet.
-3. Order: an open TSP path over Euclidean distances by an established solver (elkai, LKH-3: see
-   bench/results/peers.md for the measurement that chose it), then every consecutive pair is
+3. Order: an open TSP path over Euclidean distances by an established solver (elkai's LKH-3, in the
+   dev extra; OR-Tools' routing solver with guided local search also works, solver="ortools", but is
+   not installed and was not measured), then every consecutive pair is
    connected collision-free (segments_clear, else DetourPlanner.find, its length counted, else the
    viewpoint is dropped as unreachable and counted), as for our planner.
 """
