@@ -17,9 +17,10 @@ from pathlib import Path
 
 from bench.cases import case_names
 
-RESULTS = Path(__file__).resolve().parent / "results"
+REPO = Path(__file__).resolve().parent.parent
+RESULTS = REPO / "bench" / "results"
 COMMAND = "make bench-peers  (python -m bench.run_peers)"
-SKIP = {"bunny_100k", "bunny_500k"}          # too slow for the peers run; pass them by name to include
+SKIP = {"bunny_100k", "bunny_500k", "sample_tower_two_arms"}   # too slow, or not in the issue's set; pass by name to include
 CASE_TIMEOUT_S = 300
 METHODS = ("spiral", "structure_scan", "two_stage")
 # the targets of issue 7 apply to towers and statues; the rest are reported the same way
@@ -30,6 +31,11 @@ KIND = {"eth_bigben.stl": "tower", "paper_bigben": "tower", "osrf_water_tower.st
 
 
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["--markdown"]:       # re-render peers.md from peers.json (e.g. after editing peers_notes.md)
+        doc = json.loads((RESULTS / "peers.json").read_text())
+        (RESULTS / "peers.md").write_text(markdown(doc))
+        print(f"wrote {RESULTS / 'peers.md'} from peers.json of {doc['meta']['date']}")
+        return 0
     names = argv or [n for n in case_names() if n not in SKIP]
     rows = []
     started = time.perf_counter()
@@ -37,7 +43,7 @@ def main(argv: list[str]) -> int:
         t = time.perf_counter()
         try:
             r = subprocess.run([sys.executable, "-m", "bench.peer_case", name], capture_output=True, text=True,
-                               timeout=CASE_TIMEOUT_S)
+                               timeout=CASE_TIMEOUT_S, cwd=REPO)
         except subprocess.TimeoutExpired:
             rows.append({"mesh": name, "error": f"timed out after {CASE_TIMEOUT_S} s"})
             print(f"{name}: timed out", file=sys.stderr)
@@ -57,14 +63,21 @@ def main(argv: list[str]) -> int:
             "machine": f"{platform.machine()}, {platform.python_version()}, 2 shared noisy cores",
             "wall_s": round(time.perf_counter() - started, 1)}
     RESULTS.mkdir(exist_ok=True)
-    doc = {"meta": meta, "meshes": [
-        {"mesh": r["mesh"], "triangles": r.get("triangles"), "kind": r.get("kind"), "params": r.get("params"),
-         "camera": r.get("camera"), "methods": r.get("methods", {}), **({"error": r["error"]} if "error" in r else {})}
-        for r in rows]}
+    doc = document(rows, meta)
     (RESULTS / "peers.json").write_text(json.dumps(doc, indent=1, default=float))
     (RESULTS / "peers.md").write_text(markdown(doc))
     print(f"wrote {RESULTS / 'peers.md'} and peers.json in {meta['wall_s']:.0f} s")
     return 0
+
+
+def document(rows: list[dict], meta: dict) -> dict:
+    """peers.json: {"meta", "meshes": [{"mesh", "triangles", "kind", "params", "camera", "methods": {method: M}}]}
+    with M the figures bench.peer_case printed for that method (or {"error"})."""
+    return {"meta": meta, "meshes": [
+        {"mesh": r["mesh"], "triangles": r.get("triangles"), "kind": r.get("kind", KIND.get(r["mesh"], "other")),
+         "params": r.get("params"), "camera": r.get("camera"), "methods": r.get("methods", {}),
+         **({"error": r["error"]} if "error" in r else {})}
+        for r in rows]}
 
 
 def _ratio(a, b):
@@ -83,7 +96,9 @@ def targets(row) -> dict:
     if "coverage" in sp and "coverage" in ss:
         out["structure_scan"] = {"coverage_gap": sp["coverage"] - ss["coverage"],
                                  "path_ratio": _ratio(sp["path_length"], ss["path_length"]),
-                                 "met": bool(sp["coverage"] > ss["coverage"] and sp["path_length"] <= ss["path_length"])}
+                                 "met": bool(sp["coverage"] > ss["coverage"] and sp["path_length"] <= ss["path_length"]),
+                                 # the same facets seen (e.g. both 100 %) on no longer a path: not "higher", so not met
+                                 "tie": bool(sp["coverage"] == ss["coverage"] and sp["path_length"] <= ss["path_length"])}
     return out
 
 
@@ -122,6 +137,7 @@ def markdown(doc) -> str:
             "time ours/scan | coverage vs scan | path ours/scan | scan target |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
     met = {"two_stage": [0, 0], "structure_scan": [0, 0]}
+    ties = 0
     for r in rows:
         if "error" in r:
             continue
@@ -140,14 +156,16 @@ def markdown(doc) -> str:
         if "structure_scan" in tg:
             t = tg["structure_scan"]
             cells += [f"{_ratio(sp['time_s'], ss['time_s']):.3f}", f"{100 * t['coverage_gap']:+.2f}", f"{t['path_ratio']:.2f}",
-                      "met" if t["met"] else "**not met**"]
+                      "met" if t["met"] else "not met (same coverage, shorter path)" if t["tie"] else "**not met**"]
             if r["kind"] in ("tower", "statue"):
                 met["structure_scan"][0] += t["met"]; met["structure_scan"][1] += 1
+                ties += t["tie"]
         else:
             cells += ["-"] * 4
         out.append("| " + " | ".join(cells) + " |")
     out += ["", f"Towers and statues: two-stage target met on {met['two_stage'][0]} of {met['two_stage'][1]}, "
-                f"structure-scan target met on {met['structure_scan'][0]} of {met['structure_scan'][1]}.", ""]
+                f"structure-scan target met on {met['structure_scan'][0]} of {met['structure_scan'][1]} "
+                f"(on {ties} more ours sees the same facets as the scan, e.g. both 100 %, on a shorter path).", ""]
     notes = RESULTS / "peers_notes.md"
     if notes.exists():
         out += [notes.read_text().rstrip(), ""]

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner_core.load import LoadedMesh
-from planner_core.occupancy import auto_voxel_size, build_occupancy
+from planner_core.occupancy import auto_voxel_size, build_occupancy, oriented_facets
 from planner_core.params import PlanParams
 from planner_core.raycast import RayCaster
 from planner_core.route import DetourPlanner, Stop, finalize
@@ -58,16 +58,8 @@ def build_models(loaded: LoadedMesh, params: PlanParams) -> Models:
     voxel = float(params.voxel_size) if params.voxel_size else auto_voxel_size(surface.extents)
     caster = RayCaster(V, F)
     occ = build_occupancy(V, F, voxel, caster)
-    # outward normals and the inspectable facets: the pipeline's definition (planner_core.pipeline)
-    tri = V[F]
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-    centre = tri.mean(axis=1)
-    inward = occ.occupied(centre + normal * 1.5 * voxel) & ~occ.occupied(centre - normal * 1.5 * voxel)
-    normal[inward] *= -1
-    top = tri[:, :, 2].max(axis=1)
-    ground_facets = (top <= ground_z + 1e-3 * float(np.max(surface.extents))) | \
-                    ((top < ground_z + params.safe_distance) & (normal[:, 2] < -0.5))
+    # outward normals and the inspectable facets: the pipeline's own definition
+    normal, centre, ground_facets = oriented_facets(V, F, occ, ground_z, params.safe_distance)
     safety = SafetyModel(V, F, occ, params.safe_distance, ground_z)
     vis = VisibilityModel(V, F, caster, params.fov_deg, params.effective_max_range)
     detours = DetourPlanner(safety, surface.bounds, margin=params.view_distance + 2 * params.safe_distance)
