@@ -20,7 +20,7 @@ from .visibility import VisibilityModel
 BATCH_FACETS = 24
 MAX_ROUNDS = 40   # the deterministic limit; the time budget is a safety valve
 MIN_ROUND_GAIN = 0.001   # of the eligible facets
-MIN_VIEWPOINT_GAIN = 0.0002   # of the eligible facets, at least 3: cgal_man: 874 m instead of 1142 m for 0.8 points
+MIN_VIEWPOINT_GAIN = 0.0002   # of the eligible facets (at least 1): cgal_man: 874 m instead of 1142 m for 0.8 points
 
 
 def gap_candidates(uncovered: np.ndarray, vertices: np.ndarray, faces: np.ndarray, view_distance: float,
@@ -77,7 +77,7 @@ def fill_gaps(covered: np.ndarray, eligible: np.ndarray, target: float, vis: Vis
     # a round adding fewer than this many facets is unproductive; four in a row end the filling
     min_gain = max(1, int(MIN_ROUND_GAIN * n_eligible))
     # a viewpoint that adds fewer facets than this is not worth its flight
-    min_pick = max(3, int(MIN_VIEWPOINT_GAIN * n_eligible))
+    min_pick = max(1, int(MIN_VIEWPOINT_GAIN * n_eligible))
     while share() < target and time.perf_counter() < deadline and stale < 4 and rounds < MAX_ROUNDS:
         rounds += 1
         uncovered = np.nonzero(~covered & eligible)[0]

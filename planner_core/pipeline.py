@@ -17,7 +17,7 @@ from .raycast import RayCaster
 from .route import DetourPlanner, RouteBuilder, Stop, cheapest_insertion, finalize
 from .safety import SafetyModel
 from .skeleton import extract_skeleton
-from .sorties import make_connect, sorties_json, sorties_stats, split_sorties
+from .sorties import clear_takeoff, make_connect, sorties_json, sorties_stats, split_sorties
 from .types import Plan, Route, Viewpoints
 from .viewpoints import spiral_viewpoints
 from .visibility import VisibilityModel
@@ -210,8 +210,13 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     # sorties: missions that fit the aircraft, each from and back to the take-off point
     sorties = []
     try:
+        takeoff = params.takeoff
+        if takeoff is None and stops:
+            centre = (surface.bounds[0][:2] + surface.bounds[1][:2]) / 2.0
+            reach = float(np.linalg.norm(surface.extents[:2])) + params.view_distance
+            takeoff = clear_takeoff(stops[0].point, ground_z, safety, params, centre, reach)
         sorties = split_sorties([s.point for s in stops], [s.vp for s in stops], params,
-                                make_connect(safety, detours), ground_z=ground_z)
+                                make_connect(safety, detours), takeoff=takeoff, ground_z=ground_z)
     except PlanningFailed as exc:
         warnings.append(f"the path is not split into sorties: {exc.message}")
     done("route")

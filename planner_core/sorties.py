@@ -168,6 +168,26 @@ def sorties_stats(sorties: list[Sortie]) -> dict:
             "flight_time_s": round(sum(s.flight_time_s for s in sorties), 1)}
 
 
+def clear_takeoff(first_point: np.ndarray, ground_z: float, safety, params: PlanParams,
+                  centre_xy: np.ndarray, reach_m: float) -> np.ndarray:
+    """The default take-off point: on the ground below the first waypoint, or, where that is under or
+    beside the structure (a first viewpoint above a roof), the nearest place straight out from the
+    structure's centre whose launch point is safe and whose climb to it meets no occupied voxel."""
+    first = np.asarray(first_point, dtype=np.float64)
+    out = first[:2] - np.asarray(centre_xy, dtype=np.float64)
+    n = float(np.linalg.norm(out))
+    out = out / n if n > 1e-9 else np.array([1.0, 0.0])
+    step = max(safety.safe_distance, 0.5)
+    for k in range(int(np.ceil(reach_m / step)) + 1):
+        xy = first[:2] + out * k * step
+        takeoff = np.array([xy[0], xy[1], float(ground_z)])
+        launch = launch_point(takeoff, params)
+        column = takeoff + (launch - takeoff) * np.linspace(0.0, 1.0, 16)[:, None]
+        if safety.points_ok(launch[None])[0] and not safety.occupancy.occupied(column).any():
+            return takeoff
+    return default_takeoff(first[None], ground_z)
+
+
 def make_connect(safety, detours) -> Connect:
     """The pipeline's `connect`: the straight segment when the SafetyModel certifies it, else a DetourPlanner
     polyline (whose segments it certified too), else None. The same checks as the flown path."""

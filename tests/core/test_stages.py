@@ -194,3 +194,15 @@ def test_bad_parameters_raise_input_errors():
             planner_core.plan(synthetic.tower(), bad)
         assert err.value.code == "invalid_params"
         assert err.value.details["errors"][0]["field"]
+
+
+def test_a_coarse_box_of_twelve_facets_is_planned_covered_and_flown_from_beside_it():
+    """Big facets, each seen whole from few places, and a first viewpoint that may lie above the roof:
+    the default take-off point must then move out from under the structure."""
+    box = trimesh.creation.box(extents=[4.0, 4.0, 12.0]).apply_translation([0, 0, 6.0])
+    plan = planner_core.plan(box, {"view_distance": 10.0, "safe_distance": 1.0, "curve_step": 1.0})
+    assert plan.stats["coverage_inspectable"] >= 0.95
+    assert plan.stats["sorties"] >= 1
+    takeoff = np.asarray(plan.extras["sorties"][0]["transit_in"][0])
+    assert takeoff[2] == pytest.approx(0.0)
+    assert np.abs(takeoff[:2]).max() > 2.0 + 1.0, "take-off point under or against the box"
