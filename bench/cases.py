@@ -19,7 +19,10 @@ PAPER_BIGBEN = {"coverage": 0.9967, "viewpoints": 41, "path_length": 524.04, "ti
 
 def _subdivided(mesh: trimesh.Trimesh, target: int) -> trimesh.Trimesh:
     """Split facets until there are about `target` of them (same surface)."""
-    lo, hi = 1e-3, float(np.max(mesh.extents))
+    # start near the edge that gives `target` equilateral facets of the same area: a search from a tiny
+    # edge would first build a mesh of many millions of facets
+    edge = float(np.sqrt(4.0 * mesh.area / (np.sqrt(3.0) * target)))
+    lo, hi = edge / 4.0, edge * 4.0
     best = mesh
     for _ in range(14):
         mid = (lo * hi) ** 0.5
