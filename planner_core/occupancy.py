@@ -19,6 +19,8 @@ from .raycast import RayCaster
 from .types import Occupancy
 
 PAD_VOXELS = 3
+# surface lattice points per voxel edge: every point of a triangle is within voxel / this of one
+SHELL_SAMPLES_PER_VOXEL = 3
 
 
 def auto_voxel_size(extents: np.ndarray) -> float:
@@ -53,7 +55,7 @@ def build_occupancy(vertices: np.ndarray, faces: np.ndarray, voxel: float, caste
     shape = np.ceil((hi - lo) / voxel).astype(int) + 1
     grid = Occupancy(np.zeros(shape, dtype=bool), lo, voxel)
 
-    pts = surface_points(vertices, faces, voxel / 3.0)
+    pts = surface_points(vertices, faces, voxel / SHELL_SAMPLES_PER_VOXEL)
     idx = grid.index(pts)
     shell = np.zeros(shape, dtype=bool)
     shell[idx[:, 0], idx[:, 1], idx[:, 2]] = True

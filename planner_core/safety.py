@@ -14,7 +14,7 @@ import trimesh
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from .occupancy import PAD_VOXELS
+from .occupancy import PAD_VOXELS, SHELL_SAMPLES_PER_VOXEL
 
 from .types import Occupancy, Viewpoints
 
@@ -35,9 +35,12 @@ class SafetyModel:
         self.tree = cKDTree(centres)
         self.queries = 0  # exact distance evaluations, for the benchmark
         # voxel distance transform: the surface lies in the solid voxels, so a point's clearance is
-        # at least the distance from its voxel centre to the nearest solid voxel centre less v*sqrt(3)
+        # at least the distance from its voxel centre to the nearest solid voxel centre less the slack below
         self.edt = ndimage.distance_transform_edt(~occupancy.solid, sampling=occupancy.voxel).astype(np.float32)
         self._pad_bound = (PAD_VOXELS - 1) * occupancy.voxel
+        # the query and the surface point are each up to half a voxel diagonal from their voxel centres,
+        # and a surface point up to one lattice spacing from the lattice point that made its voxel solid
+        self._edt_slack = occupancy.voxel * (np.sqrt(3.0) + 1.0 / SHELL_SAMPLES_PER_VOXEL)
 
     def lower_bound(self, points: np.ndarray) -> np.ndarray:
         """A certified lower bound of the clearance, from the voxel distance transform (outside the
@@ -49,7 +52,7 @@ class SafetyModel:
         inside = np.all((idx >= 0) & (idx < shape), axis=1)
         out = np.empty(len(points))
         ii = idx[inside]
-        out[inside] = self.edt[ii[:, 0], ii[:, 1], ii[:, 2]] - occ.voxel * np.sqrt(3.0)
+        out[inside] = self.edt[ii[:, 0], ii[:, 1], ii[:, 2]] - self._edt_slack
         if (~inside).any():
             lo, hi = occ.origin, occ.origin + shape * occ.voxel
             p = points[~inside]

@@ -127,6 +127,24 @@ def test_clearance_matches_fcl_and_segments_are_certified():
     assert not through[0] and not grazing[0] and clear[0] and not below[0]
 
 
+def test_voxel_bound_never_exceeds_the_fcl_clearance_near_large_facets():
+    """The voxel distance bound (which certifies segments and the detour grid without exact queries) is
+    a lower bound everywhere, also beside big, slanted triangles whose lattice samples are sparse."""
+    box = trimesh.creation.box(extents=[6.0, 9.0, 14.0])
+    box.apply_transform(trimesh.transformations.rotation_matrix(0.4, [1.0, 0.7, 0.2]))
+    box.apply_translation([0, 0, 10.0])
+    V, F, caster, occ, _ = _prep(box)
+    safety = SafetyModel(V, F, occ, safe_distance=1.0, ground_z=float(box.bounds[0][2]))
+    ref = FclClearance(box)
+    rng = np.random.default_rng(11)
+    pts = rng.uniform(box.bounds[0] - 4.0, box.bounds[1] + 4.0, size=(3000, 3))
+    pts = pts[~box.contains(pts)]
+    bound = safety.lower_bound(pts)
+    exact = np.array([ref.point_distance(p) for p in pts])
+    assert (bound <= exact + 1e-6).all(), f"bound exceeds the clearance by {np.max(bound - exact):.3f} m"
+    assert (bound > 0).mean() > 0.5    # and it is not vacuous
+
+
 def test_piece_bound_is_a_lower_bound_and_min_clearance_of_an_orbit_is_cheap():
     """SafetyModel.piece_bound never exceeds the true clearance along a piece (fcl, densely sampled),
     and a polygonal orbit at constant clearance is measured to tol without bisecting to tol (the
