@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 import os
+import struct
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,6 +24,8 @@ from .params import PlanParams
 FORMATS = {"stl": "stl", "obj": "obj", "ply": "ply", "off": "off", "glb": "glb", "gltf": "gltf"}
 # a GLB/glTF may expand (buffers, instancing); refuse scenes past this many triangles before concatenation
 _MAX_SCENE_FACTOR = 1
+# fewer triangles than a tetrahedron enclose nothing to plan around
+MIN_TRIANGLES = 4
 
 
 @dataclass
@@ -77,6 +81,10 @@ def detect_format(data: bytes, filename: str | None) -> str:
         return ftype
     if sniffed:
         return sniffed
+    if suffix:
+        # a name says what it is: an unknown suffix is not guessed at as binary STL
+        raise MeshError(f"unsupported mesh format .{suffix}: send STL, OBJ, PLY, OFF, GLB or glTF",
+                        code="unsupported_format")
     if len(data) >= 84:
         _check_binary_stl(data)
         return "stl"
@@ -153,6 +161,10 @@ def load_mesh(source: bytes | str | os.PathLike | trimesh.Trimesh, params: PlanP
     repaired.remove_unreferenced_vertices()
     if len(repaired.faces) == 0:
         raise MeshError("every triangle of the mesh is degenerate (zero area)", code="mesh_degenerate")
+    if len(repaired.faces) < MIN_TRIANGLES:
+        raise MeshError(f"the mesh has {len(repaired.faces)} usable triangle(s); a structure to fly around needs at "
+                        f"least {MIN_TRIANGLES}", code="mesh_too_small",
+                        details={"triangles": int(len(repaired.faces)), "min_triangles": MIN_TRIANGLES})
     dropped = len(surface.faces) - len(repaired.faces)
     if dropped:
         warnings.append(f"{dropped} degenerate or duplicate triangles ignored for repair")
@@ -172,11 +184,58 @@ def load_mesh(source: bytes | str | os.PathLike | trimesh.Trimesh, params: PlanP
                       sha256=digest, filename=filename, warnings=warnings)
 
 
+def _gltf_json(data: bytes, ftype: str) -> dict | None:
+    """The JSON document of a GLB (its first chunk) or glTF; None when it cannot be read (trimesh says why)."""
+    try:
+        if ftype == "glb":
+            if len(data) < 20:
+                return None
+            length, kind = struct.unpack("<II", data[12:20])
+            if kind != 0x4E4F534A:          # "JSON"
+                return None
+            return json.loads(data[20:20 + length])
+        return json.loads(data)
+    except (ValueError, struct.error):
+        return None
+
+
+def _check_gltf_size(data: bytes, ftype: str, max_triangles: int) -> None:
+    """Count the triangles a glTF scene draws from its JSON alone, before trimesh builds anything:
+    instancing (many nodes drawing one mesh) makes a small file expand without bound."""
+    doc = _gltf_json(data, ftype)
+    if not isinstance(doc, dict):
+        return
+    try:
+        accessors = doc.get("accessors") or []
+        per_mesh = []
+        for mesh in doc.get("meshes") or []:
+            count = 0
+            for prim in mesh.get("primitives") or []:
+                if prim.get("mode", 4) != 4:      # only TRIANGLES become faces
+                    continue
+                ref = prim.get("indices", (prim.get("attributes") or {}).get("POSITION"))
+                if isinstance(ref, int) and 0 <= ref < len(accessors):
+                    count += int(accessors[ref].get("count", 0)) // 3
+            per_mesh.append(count)
+        total = sum(per_mesh[n["mesh"]] for n in doc.get("nodes") or []
+                    if isinstance(n, dict) and isinstance(n.get("mesh"), int) and 0 <= n["mesh"] < len(per_mesh))
+    except (TypeError, AttributeError, ValueError):
+        return
+    if total > max_triangles * _MAX_SCENE_FACTOR:
+        raise MeshError(f"the scene expands to {total} triangles ({len(data)} bytes in the file), over the limit of "
+                        f"{max_triangles}: decimate it or flatten its instancing", code="mesh_too_large",
+                        details={"triangles": total, "max_triangles": max_triangles})
+
+
 def _parse(data: bytes, ftype: str, max_triangles: int) -> tuple[np.ndarray, np.ndarray]:
+    if ftype in ("glb", "gltf"):
+        _check_gltf_size(data, ftype, max_triangles)
     try:
         loaded = trimesh.load(io.BytesIO(data), file_type=ftype, force=None, process=False)
     except MeshError:
         raise
+    except IndexError as exc:   # OBJ (and PLY/OFF) faces naming vertices that are not there
+        raise MeshError(f"faces index vertices that do not exist: {_short(exc)}", code="mesh_bad_index") from None
     except Exception as exc:  # trimesh raises many types on garbage
         raise MeshError(f"the {ftype.upper()} file could not be parsed: {_short(exc)}", code="mesh_unparsable") from None
     if isinstance(loaded, trimesh.Scene):

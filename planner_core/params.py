@@ -16,7 +16,7 @@ UNIT_METRES = {"m": 1.0, "cm": 0.01, "mm": 0.001, "ft": 0.3048, "in": 0.0254}
 class Origin(BaseModel):
     """Where the mesh frame's (0, 0, 0) sits on the Earth (WGS84)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     lat: float = Field(..., ge=-90, le=90, description="Latitude of the mesh origin, degrees (WGS84).")
     lon: float = Field(..., ge=-180, le=180, description="Longitude of the mesh origin, degrees (WGS84).")
@@ -26,7 +26,8 @@ class Origin(BaseModel):
 
 
 class PlanParams(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # NaN and infinity (which JSON readers accept) are refused for every number
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     units: Literal["m", "cm", "mm", "ft", "in"] = Field("m", description="Unit the mesh file is drawn in.")
     scale: float = Field(1.0, gt=0, le=1e6, description="Factor applied after `units` (for scale models).")
