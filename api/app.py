@@ -21,6 +21,7 @@ from sqlalchemy.exc import IntegrityError
 from planner_core import SCHEMA, InputError, MeshError, PlanParams, load_mesh
 from storage import (ANONYMOUS, STATUSES, Database, SchemaNotCurrent, ExportRow, MeshRow, PlanRow, ResultRow, Settings,
                      get_settings, utcnow)
+from storage.sweep import Sweeper
 
 from . import schemas
 from .errors import ApiError, error_response, field_errors, install_error_handlers
@@ -163,7 +164,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             raise
         app.state.db = db
         app.state.queue = PlanQueue(settings)
+        # requeues plans of dead workers and republishes lost messages (also run by every worker)
+        sweeper = Sweeper(db, settings, app.state.queue.enqueue, name="api-sweeper")
+        sweeper.start()
         yield
+        sweeper.stop()
         app.state.queue.close()
         db.dispose()
 
@@ -233,7 +238,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             return error_response(422, exc.code, exc.message, exc.details or None)
 
         plan = PlanRow(id=str(uuid.uuid4()), owner=who, status="queued", params=params_doc,
-                       progress_stage="queued", progress_percent=0.0, created_at=utcnow(), attempts=0,
+                       progress_stage="queued", progress_percent=0.0, created_at=utcnow(), attempts=0, enqueued_at=utcnow(),
                        idempotency_key=key, request_sha256=digest)
         mesh = MeshRow(plan_id=plan.id, filename=upload.mesh_filename, size_bytes=len(upload.mesh), sha256=mesh_sha,
                        triangles=loaded.triangles, content=upload.mesh)

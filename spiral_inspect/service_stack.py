@@ -76,6 +76,18 @@ class ServiceStack:
         self.workers.append(proc)
         return proc
 
+    def start_worker(self, timeout: float = 60) -> subprocess.Popen:
+        """Add a worker and wait until it consumes."""
+        proc = self.add_worker()
+        label = f"worker{len(self.workers) - 1}"
+        self._wait(lambda: "ready." in self.log(label), time.monotonic() + timeout, f"{label} to be ready")
+        return proc
+
+    def kill_worker(self, i: int) -> None:
+        """SIGKILL worker `i` whole: its main process and its pool children (its process group)."""
+        _signal_group(self.workers[i], signal.SIGKILL)
+        self.workers[i].wait(timeout=10)
+
     def _ready(self) -> bool:
         if self.api.poll() is not None:
             raise RuntimeError(f"the API exited with {self.api.returncode}:\n{self.log('api')}")
@@ -87,7 +99,7 @@ class ServiceStack:
     def _wait(self, condition, deadline: float, what: str) -> None:
         while not condition():
             for i, w in enumerate(self.workers):
-                if w.poll() is not None:
+                if w.poll() is not None and w.returncode != -signal.SIGKILL:
                     raise RuntimeError(f"worker {i} exited with {w.returncode}:\n{self.log(f'worker{i}')}")
             if time.monotonic() > deadline:
                 raise TimeoutError(f"timed out waiting for {what}; logs in {self.logdir}:\n{self.logs()}")

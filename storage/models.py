@@ -13,7 +13,7 @@ from sqlalchemy import (JSON, DateTime, Float, ForeignKey, Index, Integer, Large
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 # the Alembic revision this code needs (the head of migrations/versions)
-SCHEMA_REVISION = "0002_facet_coverage"
+SCHEMA_REVISION = "0003_plan_lease"
 
 STATUSES = ("queued", "running", "succeeded", "failed", "canceled")
 ACTIVE_STATUSES = ("queued", "running")
@@ -49,12 +49,19 @@ class PlanRow(Base):
     # Idempotency-Key and a digest of the request it came with (same key, other body: refused)
     idempotency_key: Mapped[str | None] = mapped_column(String(255))
     request_sha256: Mapped[str] = mapped_column(String(64))
+    # the worker (Celery node name) running the plan and until when its lease holds; the worker's main
+    # process renews it, the sweeper requeues running plans whose lease ran out (storage.sweep)
+    worker: Mapped[str | None] = mapped_column(String(255))
+    lease_expires_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    # when the plan's message was last published (the sweeper republishes queued plans left too long)
+    enqueued_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
 
     __table_args__ = (
         UniqueConstraint("owner", "idempotency_key"),
         # newest-first listing with an optional status filter, cursor on (created_at, id)
         Index(None, "owner", "created_at", "id"),
         Index(None, "owner", "status", "created_at", "id"),
+        Index(None, "status", "lease_expires_at"),
     )
 
 

@@ -31,6 +31,12 @@ class Settings(BaseSettings):
     plan_soft_time_limit_s: float = Field(600.0, gt=0, description="Planning time after which a plan fails with time_limit_exceeded.")
     plan_hard_time_limit_s: float = Field(660.0, gt=0, description="Planning time after which the worker process is killed.")
     plan_max_attempts: int = Field(3, ge=1, description="Deliveries of one plan (worker crashes) before it is failed.")
+    plan_lease_s: float = Field(30.0, gt=0, description="A running plan's lease: a worker renews it every third of this; "
+                                "a plan whose lease ran out (its worker died) is requeued by the sweeper.")
+    sweep_interval_s: float = Field(10.0, gt=0, description="How often the API and each worker look for expired leases and "
+                                    "lost messages.")
+    plan_requeue_after_s: float = Field(300.0, gt=0, description="A plan queued this long since its last publish is "
+                                        "published again (its message may have been lost with the broker).")
     progress_interval_s: float = Field(0.5, ge=0, description="Least time between two progress writes of a plan.")
     worker_concurrency: int = Field(1, ge=1, description="Plans one worker process runs at once.")
     api_keys: str = Field("", description="Comma-separated key=owner pairs; empty: no authentication, owner 'anonymous'.")

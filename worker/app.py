@@ -7,9 +7,10 @@ import os
 import time
 
 from celery import Celery
-from celery.signals import worker_init, worker_process_init
+from celery.signals import worker_init, worker_process_init, worker_ready, worker_shutdown
 
-from storage import Database, SchemaNotCurrent, get_settings
+from storage import PLAN_TASK, Database, SchemaNotCurrent, get_settings
+from storage.sweep import Sweeper
 
 log = logging.getLogger("spiral_inspect.worker")
 
@@ -70,3 +71,47 @@ def _clean_processed_messages(max_age_s: float = 86400) -> None:
                 os.remove(entry.path)
         except OSError:
             pass
+
+
+_sweeper: Sweeper | None = None
+
+
+def renew_leases(hostname: str) -> int:
+    """Extend the lease of every plan this worker's pool is running (called in the main process, which
+    runs no planner code, so a busy child cannot starve it). Returns the plans renewed."""
+    from datetime import timedelta
+
+    from celery.worker import state
+    from sqlalchemy import update
+
+    from storage import PlanRow, utcnow
+
+    ids = [r.id for r in list(state.active_requests) if r.name == PLAN_TASK]
+    if not ids:
+        return 0
+    with database().write() as s:
+        return s.execute(update(PlanRow).where(PlanRow.id.in_(ids), PlanRow.status == "running",
+                                               PlanRow.worker == hostname)
+                         .values(lease_expires_at=utcnow() + timedelta(seconds=settings.plan_lease_s))).rowcount
+
+
+@worker_ready.connect
+def _start_sweeper(sender=None, **_):
+    """The lease heartbeat and the sweeper, in a thread of the worker's main process."""
+    global _sweeper
+    hostname = sender.hostname
+
+    def publish(plan_id: str) -> None:
+        app.send_task(PLAN_TASK, args=[plan_id], task_id=plan_id, retry=True)
+
+    _sweeper = Sweeper(database(), settings, publish, name="worker-sweeper",
+                       extra=lambda: renew_leases(hostname), extra_interval=settings.plan_lease_s / 3)
+    _sweeper.start()
+    log.info("lease heartbeat every %.1f s and sweeper every %.1f s started for %s",
+             settings.plan_lease_s / 3, settings.sweep_interval_s, hostname)
+
+
+@worker_shutdown.connect
+def _stop_sweeper(**_):
+    if _sweeper is not None:
+        _sweeper.stop()

@@ -12,11 +12,14 @@ import time
 
 from billiard.exceptions import SoftTimeLimitExceeded
 from celery.worker.request import Request
+from datetime import timedelta
+
 from sqlalchemy import delete, select, update
 
 import planner_core
 from planner_core.errors import PlannerError
 from storage import PLAN_TASK, ExportRow, MeshRow, PlanRow, ResultRow, is_transient, pack_facets, utcnow
+from storage.sweep import worker_lost_error
 
 from .app import app, database, settings
 
@@ -26,7 +29,11 @@ MAX_DB_RETRIES = 4
 
 
 class PlanGone(Exception):
-    """The plan was deleted or canceled while the worker had it."""
+    """The plan was deleted or canceled while the worker had it, or its lease went to another worker."""
+
+
+def lease_until():
+    return utcnow() + timedelta(seconds=settings.plan_lease_s)
 
 
 def error_doc(code: str, message: str, **details) -> dict:
@@ -40,7 +47,7 @@ def mark_failed(plan_id: str, error: dict) -> None:
     """Set a plan failed unless it already finished (used from the task and the worker parent)."""
     with database().write() as s:
         s.execute(update(PlanRow).where(PlanRow.id == plan_id, PlanRow.status.in_(("queued", "running")))
-                  .values(status="failed", error=error, finished_at=utcnow()))
+                  .values(status="failed", error=error, finished_at=utcnow(), lease_expires_at=None))
 
 
 class PlanRequest(Request):
@@ -61,8 +68,9 @@ class PlanRequest(Request):
 class ProgressWriter:
     """The planner's progress callback: writes stage and percent at most every `interval` seconds."""
 
-    def __init__(self, plan_id: str, interval: float):
+    def __init__(self, plan_id: str, interval: float, worker: str):
         self.plan_id = plan_id
+        self.worker = worker
         self.interval = interval
         self.last = 0.0
         self.percent = 0.0
@@ -77,8 +85,10 @@ class ProgressWriter:
         try:
             with database().write() as s:
                 changed = s.execute(
-                    update(PlanRow).where(PlanRow.id == self.plan_id, PlanRow.status == "running")
-                    .values(progress_stage=str(stage)[:64], progress_percent=self.percent)).rowcount
+                    update(PlanRow).where(PlanRow.id == self.plan_id, PlanRow.status == "running",
+                                          PlanRow.worker == self.worker)
+                    .values(progress_stage=str(stage)[:64], progress_percent=self.percent,
+                            lease_expires_at=lease_until())).rowcount
         except Exception as exc:
             if not is_transient(exc):
                 raise
@@ -111,7 +121,7 @@ def render_all_exports(document: dict) -> dict:
           max_retries=MAX_DB_RETRIES)
 def run_plan(self, plan_id: str) -> str:
     try:
-        return _run(plan_id)
+        return _run(plan_id, self.request.hostname or "worker", retry=self.request.retries > 0)
     except Exception as exc:
         if not is_transient(exc):
             raise
@@ -126,26 +136,41 @@ def run_plan(self, plan_id: str) -> str:
         raise self.retry(exc=exc, countdown=min(2 ** self.request.retries, 30))
 
 
-def _run(plan_id: str) -> str:
+def _run(plan_id: str, worker: str, retry: bool = False) -> str:
+    """Plan `plan_id` as `worker` (this Celery node). A message may come more than once (a broker
+    redelivery and a sweeper's publish): only a plan that is queued, or running with no live lease of
+    another worker, is taken."""
     db = database()
     with db.write() as s:
         row = s.execute(select(PlanRow).where(PlanRow.id == plan_id).with_for_update()).scalar_one_or_none()
         if row is None or row.status == "canceled":
             log.info("plan %s is gone or canceled: nothing to do", plan_id)
             return "gone"
-        if row.status == "running" and row.attempts >= settings.plan_max_attempts:
-            # every earlier delivery died without finishing (worker killed, out of memory)
-            row.status, row.finished_at = "failed", utcnow()
-            row.error = error_doc("worker_lost", f"the worker running this plan stopped {row.attempts} times "
-                                  "without finishing (killed or out of memory)", attempts=row.attempts)
+        if row.status in ("succeeded", "failed"):
+            log.info("plan %s is already %s: a repeated message, nothing to do", plan_id, row.status)
+            return "duplicate"
+        now = utcnow()
+        lease = row.lease_expires_at
+        if lease is not None and lease.tzinfo is None:      # SQLite hands back naive UTC
+            lease = lease.replace(tzinfo=now.tzinfo)
+        if row.status == "running" and row.worker != worker and lease is not None and lease > now:
+            log.info("plan %s is running on %s (lease until %s): a repeated message, nothing to do",
+                     plan_id, row.worker, lease.isoformat())
+            return "duplicate"
+        if row.status == "running" and not retry and row.attempts >= settings.plan_max_attempts:
+            # every earlier delivery died without finishing (worker process killed, out of memory)
+            row.status, row.finished_at, row.worker, row.lease_expires_at = "failed", now, None, None
+            row.error = worker_lost_error(row.attempts)
             return "failed"
-        row.status, row.started_at, row.finished_at, row.error = "running", utcnow(), None, None
+        row.status, row.started_at, row.finished_at, row.error = "running", now, None, None
         row.progress_stage, row.progress_percent = "starting", 0.0
-        row.attempts += 1
+        row.worker, row.lease_expires_at = worker, lease_until()
+        if not retry:
+            row.attempts += 1
         params = dict(row.params)
         mesh = s.execute(select(MeshRow.content, MeshRow.filename).where(MeshRow.plan_id == plan_id)).one()
 
-    progress = ProgressWriter(plan_id, settings.progress_interval_s)
+    progress = ProgressWriter(plan_id, settings.progress_interval_s, worker)
     try:
         started = time.perf_counter()
         result = planner_core.plan(mesh.content, params, progress=progress, filename=mesh.filename)
@@ -155,7 +180,7 @@ def _run(plan_id: str) -> str:
         facet_covered = pack_facets(result.facet_covered)
         exports = render_all_exports(document)
     except PlanGone:
-        log.info("plan %s was canceled while running", plan_id)
+        log.info("plan %s was canceled while running (deleted, or requeued after its lease ran out)", plan_id)
         return "canceled"
     except SoftTimeLimitExceeded:
         limit = settings.plan_soft_time_limit_s
@@ -175,9 +200,9 @@ def _run(plan_id: str) -> str:
 
     # the document, stats, every export and the status in one transaction
     with db.write() as s:
-        status = s.execute(select(PlanRow.status).where(PlanRow.id == plan_id).with_for_update()).scalar_one_or_none()
-        if status != "running":
-            log.info("plan %s was canceled before its result was stored", plan_id)
+        held = s.execute(select(PlanRow.status, PlanRow.worker).where(PlanRow.id == plan_id).with_for_update()).first()
+        if held is None or held.status != "running" or held.worker != worker:
+            log.info("plan %s was canceled (or its lease lost) before its result was stored", plan_id)
             return "canceled"
         s.execute(delete(ExportRow).where(ExportRow.plan_id == plan_id))
         s.execute(delete(ResultRow).where(ResultRow.plan_id == plan_id))
@@ -187,7 +212,8 @@ def _run(plan_id: str) -> str:
             s.add(ExportRow(plan_id=plan_id, format=name, media_type=export.media_type, filename=export.filename,
                             size_bytes=len(export.content), content=export.content))
         s.execute(update(PlanRow).where(PlanRow.id == plan_id).values(
-            status="succeeded", finished_at=utcnow(), progress_stage="done", progress_percent=100.0, error=None))
+            status="succeeded", finished_at=utcnow(), progress_stage="done", progress_percent=100.0, error=None,
+            lease_expires_at=None))
     log.info("plan %s succeeded in %.2f s (planner)", plan_id, planner_seconds)
     return "succeeded"
 

@@ -25,7 +25,9 @@ REDIS_URL = "redis://127.0.0.1:6379/0"
 RUN = uuid.uuid4().hex[:10]
 
 # quick writes so tests see progress; generous limits (the time-limit test sets its own)
-TEST_SETTINGS = {"PROGRESS_INTERVAL_S": "0", "API_KEYS": "", "MAX_UPLOAD_BYTES": str(4 * 1024 * 1024)}
+TEST_SETTINGS = {"PROGRESS_INTERVAL_S": "0", "API_KEYS": "", "MAX_UPLOAD_BYTES": str(4 * 1024 * 1024),
+                 # short leases and frequent sweeps so the worker-death tests end quickly
+                 "PLAN_LEASE_S": "9", "SWEEP_INTERVAL_S": "1"}
 
 
 def mesh_path(name: str) -> Path:

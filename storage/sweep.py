@@ -1,0 +1,127 @@
+"""The sweeper: no plan stays `running` without a live worker, and no queued plan waits for a message
+that is gone. The database is the source of truth; the broker only carries "plan <id>".
+
+- A running plan carries a lease (`lease_expires_at`), set by the worker process that runs it and renewed
+  by that worker's main process every third of PLAN_LEASE_S (and at each progress write). When the whole
+  worker dies (SIGKILL, machine gone) the lease runs out; the sweeper then puts the plan back to
+  `queued` and publishes it again, or, after PLAN_MAX_ATTEMPTS deliveries, fails it with `worker_lost`.
+- A queued plan whose last publish is older than PLAN_REQUEUE_AFTER_S (a Redis restarted without its
+  data loses its messages) is published again. A delivery of a plan that is already finished, or running
+  on another live worker, does nothing (worker/tasks.py), so an extra message costs one read.
+
+Every change is a compare-and-set UPDATE, so any number of sweepers (the API's and every worker's) can
+run at once: one of them wins each plan. Imported by api/ and worker/; `publish` is theirs.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from datetime import timedelta
+from typing import Callable
+
+from sqlalchemy import and_, or_, select, update
+
+from .models import PlanRow, utcnow
+from .settings import Settings
+
+log = logging.getLogger("spiral_inspect.sweep")
+
+BATCH = 200
+
+
+def worker_lost_error(attempts: int) -> dict:
+    return {"code": "worker_lost",
+            "message": f"the worker running this plan stopped {attempts} time(s) without finishing "
+                       "(killed, out of memory or its machine gone)",
+            "details": {"attempts": attempts}}
+
+
+def sweep(db, settings: Settings, publish: Callable[[str], None]) -> dict[str, list[str]]:
+    """One pass; returns the ids it requeued, failed and republished."""
+    now = utcnow()
+    out = {"requeued": [], "failed": [], "republished": []}
+    stale_start = now - timedelta(seconds=settings.plan_lease_s)
+    expired = and_(PlanRow.status == "running",
+                   or_(PlanRow.lease_expires_at < now,
+                       # a row from before leases existed: trust its start time instead
+                       and_(PlanRow.lease_expires_at.is_(None), PlanRow.started_at < stale_start)))
+    with db.read() as conn:
+        rows = conn.execute(select(PlanRow.id, PlanRow.attempts, PlanRow.worker).where(expired).limit(BATCH)).all()
+    for row in rows:
+        gone = row.attempts >= settings.plan_max_attempts
+        values = dict(worker=None, lease_expires_at=None)
+        if gone:
+            values.update(status="failed", finished_at=now, error=worker_lost_error(row.attempts))
+        else:
+            values.update(status="queued", progress_stage="requeued", progress_percent=0.0, enqueued_at=now)
+        with db.write() as s:
+            changed = s.execute(update(PlanRow).where(PlanRow.id == row.id, expired).values(**values)).rowcount
+        if not changed:
+            continue       # another sweeper, or the worker itself, got there first
+        if gone:
+            log.warning("plan %s: worker %s lost it %d times: failed", row.id, row.worker, row.attempts)
+            out["failed"].append(row.id)
+        else:
+            log.warning("plan %s: lease of worker %s expired: requeued (attempt %d of %d)", row.id, row.worker,
+                        row.attempts + 1, settings.plan_max_attempts)
+            out["requeued"].append(row.id) if _publish(db, publish, row.id) else None
+
+    # queued plans whose message may be lost
+    old = now - timedelta(seconds=settings.plan_requeue_after_s)
+    waiting = and_(PlanRow.status == "queued", or_(PlanRow.enqueued_at.is_(None), PlanRow.enqueued_at < old))
+    with db.read() as conn:
+        ids = list(conn.execute(select(PlanRow.id).where(waiting).order_by(PlanRow.created_at).limit(BATCH)).scalars())
+    for plan_id in ids:
+        with db.write() as s:
+            changed = s.execute(update(PlanRow).where(PlanRow.id == plan_id, waiting).values(enqueued_at=now)).rowcount
+        if changed and _publish(db, publish, plan_id):
+            log.info("plan %s: queued since before %s without starting: published again", plan_id, old.isoformat())
+            out["republished"].append(plan_id)
+    return out
+
+
+def _publish(db, publish: Callable[[str], None], plan_id: str) -> bool:
+    try:
+        publish(plan_id)
+        return True
+    except Exception as exc:
+        # stays queued with no publish time: the next sweep tries again
+        log.warning("plan %s: broker unreachable, will publish at a later sweep: %s", plan_id, exc)
+        with db.write() as s:
+            s.execute(update(PlanRow).where(PlanRow.id == plan_id, PlanRow.status == "queued").values(enqueued_at=None))
+        return False
+
+
+class Sweeper(threading.Thread):
+    """Runs `sweep` every SWEEP_INTERVAL_S in a daemon thread (and `extra()` every `extra_interval` s)."""
+
+    def __init__(self, db, settings: Settings, publish: Callable[[str], None], name: str = "sweeper",
+                 extra: Callable[[], None] | None = None, extra_interval: float | None = None):
+        super().__init__(name=name, daemon=True)
+        self.db, self.settings, self.publish = db, settings, publish
+        self.extra, self.extra_interval = extra, extra_interval
+        self.stopping = threading.Event()
+
+    def run(self) -> None:
+        tick = min(self.settings.sweep_interval_s, self.extra_interval or self.settings.sweep_interval_s)
+        next_sweep = next_extra = 0.0
+        while not self.stopping.is_set():
+            clock = time.monotonic()
+            if self.extra and clock >= next_extra:
+                next_extra = clock + self.extra_interval
+                self._guarded(self.extra)
+            if clock >= next_sweep:
+                next_sweep = clock + self.settings.sweep_interval_s
+                self._guarded(lambda: sweep(self.db, self.settings, self.publish))
+            self.stopping.wait(tick)
+
+    def _guarded(self, fn) -> None:
+        try:
+            fn()
+        except Exception as exc:          # the database is down: try again next time
+            log.warning("%s: %s: %s", self.name, exc.__class__.__name__, str(exc)[:300])
+
+    def stop(self) -> None:
+        self.stopping.set()

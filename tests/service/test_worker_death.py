@@ -1,0 +1,106 @@
+"""Worker death and broker data loss (issue 5, Faults): the lease and the sweeper (storage/sweep.py).
+
+A worker killed whole (SIGKILL to its main process and its pool children: nothing of it is left to
+report or to hand the message back) leaves its plan `running` with a lease nobody renews; the sweeper
+(in the API and in every worker) requeues it once the lease runs out, and a live worker plans it.
+After PLAN_MAX_ATTEMPTS deliveries it is failed instead. A Redis restarted without its data loses the
+messages of queued plans; the sweeper publishes them again.
+"""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+import psycopg
+import redis
+from sqlalchemy.engine import make_url
+
+from spiral_inspect.service_stack import ServiceStack, free_port, wait_for_status
+
+from .conftest import TEST_SETTINGS, mesh_path, post_mesh, start_stack
+from .test_jobs import LONG, start_redis, wait_running
+
+WITHIN_S = 120      # the issue's bound, from the kill to running again or ended
+
+
+def plan_row(database_url: str, plan_id: str) -> dict:
+    url = make_url(database_url).set(drivername="postgresql").render_as_string(hide_password=False)
+    with psycopg.connect(url) as conn:
+        cur = conn.execute("SELECT status, attempts, worker, lease_expires_at FROM plans WHERE id = %s", (plan_id,))
+        return dict(zip(("status", "attempts", "worker", "lease_expires_at"), cur.fetchone()))
+
+
+def test_a_worker_killed_whole_mid_plan_is_replaced_and_the_plan_succeeds(distributed, api):
+    plan_id = post_mesh(api, mesh_path(LONG)).json()["id"]
+    assert wait_running(api, plan_id)["status"] == "running"
+    row = plan_row(distributed.env["DATABASE_URL"], plan_id)
+    assert row["status"] == "running" and row["worker"] and row["lease_expires_at"] is not None
+    killed = len(distributed.workers) - 1
+    distributed.kill_worker(killed)
+    t_kill = time.monotonic()
+    # nothing of the dead worker finishes the plan
+    assert api.get(f"/plans/{plan_id}").json()["status"] == "running"
+    distributed.start_worker()
+    done = wait_for_status(api, plan_id, timeout=WITHIN_S)
+    elapsed = time.monotonic() - t_kill
+    assert done["status"] == "succeeded", done
+    assert elapsed < WITHIN_S
+    row = plan_row(distributed.env["DATABASE_URL"], plan_id)
+    assert row["attempts"] == 2
+    assert "lease of worker" in distributed.log("api") + "".join(
+        distributed.log(f"worker{i}") for i in range(len(distributed.workers)))
+    # the stored plan is a whole one: its document is there
+    assert api.get(f"/plans/{plan_id}/plan").status_code == 200
+
+
+def test_a_plan_whose_workers_keep_dying_ends_failed_with_a_reason(tmp_path):
+    stack = start_stack("dying", {"DATABASE_URL": f"sqlite:///{tmp_path}/d.sqlite3",
+                                  "BROKER_URL": f"filesystem://{tmp_path}/broker", "PLAN_MAX_ATTEMPTS": "1"}, tmp_path)
+    try:
+        with httpx.Client(base_url=stack.url, timeout=30) as client:
+            plan_id = post_mesh(client, mesh_path(LONG)).json()["id"]
+            assert wait_running(client, plan_id)["status"] == "running"
+            stack.kill_worker(0)
+            t_kill = time.monotonic()
+            stack.start_worker()
+            done = wait_for_status(client, plan_id, timeout=WITHIN_S)
+            assert time.monotonic() - t_kill < WITHIN_S
+            assert done["status"] == "failed", done
+            assert done["error"]["code"] == "worker_lost" and done["error"]["details"] == {"attempts": 1}
+            # the replacement worker plans the next one
+            after = post_mesh(client, mesh_path("eth_hoa_hakanaia.stl")).json()["id"]
+            assert wait_for_status(client, after)["status"] == "succeeded"
+    finally:
+        stack.stop()
+
+
+def test_queued_plans_survive_a_redis_restart_that_lost_their_messages(tmp_path):
+    port = free_port()
+    broker = start_redis(port, tmp_path)
+    queue = "plans-restart"
+    stack = ServiceStack({**TEST_SETTINGS, "DATABASE_URL": f"sqlite:///{tmp_path}/r.sqlite3",
+                          "BROKER_URL": f"redis://127.0.0.1:{port}/0", "PLAN_QUEUE": queue,
+                          "PLAN_REQUEUE_AFTER_S": "8"}, tmp_path, workers=0, name="restart")
+    try:
+        stack.start()
+        with httpx.Client(base_url=stack.url, timeout=30) as client:
+            ids = [post_mesh(client, mesh_path("eth_hoa_hakanaia.stl"), {"view_distance": 10 + i}).json()["id"]
+                   for i in range(3)]
+            assert redis.Redis(port=port).llen(queue) == 3
+            broker.terminate()      # no persistence: the three messages go with it
+            broker.wait(10)
+            broker = start_redis(port, tmp_path)
+            assert redis.Redis(port=port).llen(queue) == 0
+            assert {client.get(f"/plans/{i}").json()["status"] for i in ids} == {"queued"}
+            stack.start_worker()
+            for plan_id in ids:
+                assert wait_for_status(client, plan_id, timeout=WITHIN_S)["status"] == "succeeded"
+            listed = [p["id"] for p in client.get("/plans", params={"limit": 100}).json()["items"]]
+            assert sorted(listed) == sorted(ids)          # none lost, none doubled
+            ran = stack.log("worker0").count("s (planner)")     # each plan planned once
+            assert ran == 3, stack.log("worker0")[-3000:]
+    finally:
+        stack.stop()
+        broker.terminate()
+        broker.wait(10)
