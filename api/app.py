@@ -15,7 +15,7 @@ from fastapi import Depends, FastAPI, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 from pydantic import ValidationError
-from sqlalchemy import and_, bindparam, delete, func, or_, select
+from sqlalchemy import and_, bindparam, delete, func, or_, select, true
 from sqlalchemy.exc import IntegrityError
 
 from planner_core import SCHEMA, InputError, MeshError, PlanParams, load_mesh
@@ -24,6 +24,7 @@ from storage import (ANONYMOUS, STATUSES, Database, SchemaNotCurrent, ExportRow,
 from storage.sweep import Sweeper
 
 from . import schemas
+from .auth import Caller, Keys, RateLimiter, make_caller_dependency
 from .errors import ApiError, error_response, field_errors, install_error_handlers
 from .queue import PlanQueue
 from .upload import MAX_FIELD_BYTES, read_plan_upload, upload_too_large
@@ -33,7 +34,7 @@ log = logging.getLogger("spiral_inspect.api")
 
 # loader codes that mean "not a mesh format we read" (415) rather than "a broken mesh" (422)
 UNSUPPORTED_MESH_CODES = {"unsupported_format", "mesh_format_mismatch"}
-ERRORS = {s: {"model": schemas.ErrorResponse} for s in (404, 409, 413, 415, 422, 503)}
+ERRORS = {s: {"model": schemas.ErrorResponse} for s in (400, 401, 404, 409, 413, 415, 422, 429, 503)}
 
 POST_BODY = {
     "required": True,
@@ -141,6 +142,7 @@ RESOURCES = (select(*RESOURCE_COLUMNS, EXPORT_FORMATS).join(MeshRow, MeshRow.pla
              .outerjoin(ResultRow, ResultRow.plan_id == PlanRow.id))
 # built once: polling one plan is the hot path, and building a statement costs more than running it
 ONE_RESOURCE = RESOURCES.where(PlanRow.id == bindparam("plan_id"), PlanRow.owner == bindparam("owner"))
+ANY_RESOURCE = RESOURCES.where(PlanRow.id == bindparam("plan_id"))      # for admin keys
 
 
 def load_resources(conn, query, **params) -> list[dict]:
@@ -151,7 +153,6 @@ def load_resources(conn, query, **params) -> list[dict]:
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
-    key_owners = settings.api_key_owners()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -177,25 +178,29 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                               "fetch the plan document and its exports. Errors are always "
                               '`{"error": {"code", "message", "details"}}`.')
     install_error_handlers(app)
+    if settings.cors_origins.strip():      # off unless origins are named
+        from fastapi.middleware.cors import CORSMiddleware
+
+        app.add_middleware(CORSMiddleware, allow_origins=[o.strip() for o in settings.cors_origins.split(",") if o.strip()],
+                           allow_methods=["GET", "POST", "DELETE"],
+                           allow_headers=["Authorization", "X-API-Key", "Content-Type", "Idempotency-Key"],
+                           expose_headers=["Location", "Retry-After", "Idempotent-Replayed"])
 
     def db() -> Database:
         return app.state.db
 
-    async def owner(request: Request) -> str:    # async: no threadpool hop on every request
-        """The caller's owner name: from an API key when keys are configured, else anonymous."""
-        if not key_owners:
-            return ANONYMOUS
-        key = request.headers.get("x-api-key")
-        auth = request.headers.get("authorization", "")
-        if not key and auth.lower().startswith("bearer "):
-            key = auth[7:].strip()
-        if key not in key_owners:
-            raise ApiError(401, "unauthorized", "send a valid API key (Authorization: Bearer <key> or X-API-Key)",
-                           headers={"WWW-Authenticate": "Bearer"})
-        return key_owners[key]
+    keys = Keys(settings, db)
+    owner = make_caller_dependency(settings, keys, RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst))
 
-    def get_one(session, plan_id: str, who: str) -> dict:
-        found = load_resources(session, ONE_RESOURCE, plan_id=plan_id, owner=who)
+    def scope(who: Caller):
+        """The plans a caller may see: its owner's, or every plan for an admin key."""
+        return true() if who.admin else PlanRow.owner == who.owner
+
+    def get_one(session, plan_id: str, who: Caller) -> dict:
+        if who.admin:
+            found = load_resources(session, ANY_RESOURCE, plan_id=plan_id)
+        else:
+            found = load_resources(session, ONE_RESOURCE, plan_id=plan_id, owner=who.owner)
         if not found:
             raise ApiError(404, "plan_not_found", f"no plan {plan_id}", {"id": plan_id})
         return found[0]
@@ -210,7 +215,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
               openapi_extra={"requestBody": POST_BODY},
               responses={202: {"model": schemas.PlanResource, "description": "Queued; poll `Location`.",
                                "headers": {"Location": {"schema": {"type": "string"}}}}, **ERRORS})
-    async def post_plan(request: Request, who: str = Depends(owner)):
+    async def post_plan(request: Request, who: Caller = Depends(owner)):
         length = request.headers.get("content-length")
         if length and length.isdigit() and int(length) > settings.max_upload_bytes + MAX_FIELD_BYTES + 65536:
             raise upload_too_large(settings.max_upload_bytes)
@@ -237,17 +242,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         except InputError as exc:
             return error_response(422, exc.code, exc.message, exc.details or None)
 
-        plan = PlanRow(id=str(uuid.uuid4()), owner=who, status="queued", params=params_doc,
+        plan = PlanRow(id=str(uuid.uuid4()), owner=who.owner, status="queued", params=params_doc,
                        progress_stage="queued", progress_percent=0.0, created_at=utcnow(), attempts=0, enqueued_at=utcnow(),
                        idempotency_key=key, request_sha256=digest)
         mesh = MeshRow(plan_id=plan.id, filename=upload.mesh_filename, size_bytes=len(upload.mesh), sha256=mesh_sha,
                        triangles=loaded.triangles, content=upload.mesh)
-        return await run_in_threadpool(store_and_enqueue, plan, mesh)
+        return await run_in_threadpool(store_and_enqueue, plan, mesh, who)
 
-    def find_replay(who: str, key: str, digest: str) -> dict | None:
+    def find_replay(who: Caller, key: str, digest: str) -> dict | None:
+        # one Idempotency-Key namespace per owner (also for admin keys)
         with db().read() as s:
             row = s.execute(select(PlanRow.id, PlanRow.request_sha256)
-                            .where(PlanRow.owner == who, PlanRow.idempotency_key == key)).first()
+                            .where(PlanRow.owner == who.owner, PlanRow.idempotency_key == key)).first()
             if row is None:
                 return None
             if row.request_sha256 != digest:
@@ -256,7 +262,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                {"plan_id": row.id})
             return get_one(s, row.id, who)
 
-    def store_and_enqueue(plan: PlanRow, mesh: MeshRow) -> JSONResponse:
+    def store_and_enqueue(plan: PlanRow, mesh: MeshRow, who: Caller) -> JSONResponse:
         # committed before publishing, so a worker that takes the task at once finds the row
         try:
             with db().write() as s:
@@ -265,7 +271,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 s.add(mesh)
         except IntegrityError:
             # the same Idempotency-Key raced in from another request
-            replay = find_replay(plan.owner, plan.idempotency_key, plan.request_sha256) if plan.idempotency_key else None
+            replay = find_replay(who, plan.idempotency_key, plan.request_sha256) if plan.idempotency_key else None
             if replay:
                 return accepted(replay, replayed=True)
             raise
@@ -281,12 +287,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.get("/plans/{plan_id}", tags=["plans"], summary="A plan's status, progress and links",
              responses={200: {"model": schemas.PlanResource}, **ERRORS})
-    def get_plan(plan_id: str, who: str = Depends(owner)):
+    def get_plan(plan_id: str, who: Caller = Depends(owner)):
         with db().read() as s:
             return JSONResponse(get_one(s, plan_id, who))
 
-    def require_succeeded(s, plan_id: str, who: str) -> None:
-        status = s.execute(select(PlanRow.status).where(PlanRow.id == plan_id, PlanRow.owner == who)).scalar()
+    def require_succeeded(s, plan_id: str, who: Caller) -> None:
+        status = s.execute(select(PlanRow.status).where(PlanRow.id == plan_id, scope(who))).scalar()
         if status is None:
             raise ApiError(404, "plan_not_found", f"no plan {plan_id}", {"id": plan_id})
         if status != "succeeded":
@@ -295,7 +301,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.get("/plans/{plan_id}/plan", tags=["plans"], summary="The plan document (spiral-inspect/plan@1)",
              responses={200: {"content": {"application/json": {}}, "description": "The plan document, as the CLI "
                               "writes it."}, **ERRORS})
-    def get_plan_document(plan_id: str, who: str = Depends(owner)):
+    def get_plan_document(plan_id: str, who: Caller = Depends(owner)):
         with db().read() as s:
             require_succeeded(s, plan_id, who)
             document = s.execute(select(ResultRow.document).where(ResultRow.plan_id == plan_id)).scalar_one()
@@ -303,7 +309,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.get("/plans/{plan_id}/exports/{export_format}", tags=["plans"], summary="A stored export file",
              responses={200: {"content": {"application/octet-stream": {}}}, **ERRORS})
-    def get_export(plan_id: str, export_format: str, who: str = Depends(owner)):
+    def get_export(plan_id: str, export_format: str, who: Caller = Depends(owner)):
         with db().read() as s:
             require_succeeded(s, plan_id, who)
             row = s.execute(select(ExportRow.content, ExportRow.media_type, ExportRow.filename)
@@ -318,12 +324,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.get("/plans", tags=["plans"], summary="Plans, newest first",
              responses={200: {"model": schemas.PlanPage}, **ERRORS})
-    def list_plans(request: Request, who: str = Depends(owner),
+    def list_plans(request: Request, who: Caller = Depends(owner),
                    limit: int = Query(20, ge=1, le=100, description="Page size."),
                    cursor: str | None = Query(None, description="`next_cursor` of the previous page."),
                    status: str | None = Query(None, description="Only plans in this status.",
                                               json_schema_extra={"enum": list(STATUSES)})):
-        where = [PlanRow.owner == who]
+        where = [scope(who)]
         if status is not None:
             if status not in STATUSES:
                 raise ApiError(422, "invalid_request", f"status must be one of {', '.join(STATUSES)}",
@@ -347,11 +353,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.delete("/plans/{plan_id}", status_code=204, tags=["plans"], summary="Cancel (if queued or running) and delete",
                 responses=ERRORS)
-    def delete_plan(plan_id: str, who: str = Depends(owner)):
+    def delete_plan(plan_id: str, who: Caller = Depends(owner)):
         # deleting the row is the cancel: a worker holding it stops at its next progress write and
         # discards its result; a queued message finds no row
         with db().write() as s:
-            gone = s.execute(delete(PlanRow).where(PlanRow.id == plan_id, PlanRow.owner == who)).rowcount
+            gone = s.execute(delete(PlanRow).where(PlanRow.id == plan_id, scope(who))).rowcount
         if not gone:
             raise ApiError(404, "plan_not_found", f"no plan {plan_id}", {"id": plan_id})
         return Response(status_code=204)

@@ -21,6 +21,7 @@ from sqlalchemy import select
 
 from planner_core import PlanParams, load_mesh
 from storage import MeshRow, PlanRow, ResultRow, unpack_facets
+from .auth import Caller
 
 from . import schemas
 from .errors import ApiError
@@ -98,7 +99,7 @@ def install_viewer(app: FastAPI, db: Callable, owner: Callable, require_succeede
              responses={200: {"content": {"application/octet-stream": {"schema": {"type": "string",
                                                                                    "format": "binary"}}},
                               "description": MESH_FORMAT}, **errors})
-    def get_mesh(plan_id: str, who: str = Depends(owner)):
+    def get_mesh(plan_id: str, who: Caller = Depends(owner)):
         with db().read() as s:
             require_succeeded(s, plan_id, who)
             surf = surface(s, plan_id)
@@ -109,7 +110,7 @@ def install_viewer(app: FastAPI, db: Callable, owner: Callable, require_succeede
 
     @app.get("/plans/{plan_id}/coverage", tags=["viewer"], summary="Per-facet coverage as a bitset",
              responses={200: {"model": schemas.Coverage}, **errors})
-    def get_coverage(plan_id: str, who: str = Depends(owner)):
+    def get_coverage(plan_id: str, who: Caller = Depends(owner)):
         with db().read() as s:
             require_succeeded(s, plan_id, who)
             row = s.execute(select(ResultRow.facet_covered, MeshRow.triangles)
@@ -127,12 +128,12 @@ def install_viewer(app: FastAPI, db: Callable, owner: Callable, require_succeede
                          "the skeleton, the path coloured by sortie, viewpoints yellow, detour points orange.",
              responses={200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
                               "description": "The preview image."}, **errors})
-    async def get_preview(plan_id: str, who: str = Depends(owner),
+    async def get_preview(plan_id: str, who: Caller = Depends(owner),
                           width: int = Query(800, ge=64, le=2048, description="Image width, pixels."),
                           height: int = Query(600, ge=64, le=2048, description="Image height, pixels.")):
         return await run_in_threadpool(preview, plan_id, who, width, height)
 
-    def preview(plan_id: str, who: str, width: int, height: int) -> Response:
+    def preview(plan_id: str, who: Caller, width: int, height: int) -> Response:
         with db().read() as s:
             require_succeeded(s, plan_id, who)
             surf = surface(s, plan_id)

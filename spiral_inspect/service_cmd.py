@@ -21,6 +21,16 @@ def register(subparsers) -> None:
     worker.add_argument("--log-level", default="info")
     worker.set_defaults(func=run_worker)
 
+    keys = subparsers.add_parser("keys", help="API keys: create, list, revoke (stored as SHA-256 digests)")
+    keys_sub = keys.add_subparsers(dest="keys_command", required=True)
+    create = keys_sub.add_parser("create", help="make a key and print it (once: only its digest is kept)")
+    create.add_argument("--owner", required=True, help="whose plans the key sees and makes")
+    create.add_argument("--admin", action="store_true", help="an operations key: sees and deletes every plan")
+    keys_sub.add_parser("list", help="the keys (id, owner, admin, created, revoked); never the keys themselves")
+    revoke = keys_sub.add_parser("revoke", help="revoke a key by its id")
+    revoke.add_argument("key_id")
+    keys.set_defaults(func=run_keys)
+
     migrate = subparsers.add_parser("migrate", help="apply the database migrations (alembic upgrade head)")
     migrate.add_argument("--revision", default="head")
     migrate.set_defaults(func=run_migrate)
@@ -41,8 +51,51 @@ def _check_schema() -> int:
     return 0
 
 
+LOOPBACK = {"localhost", "127.0.0.1", "::1", "ip6-localhost"}
+
+
+def is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host in LOOPBACK:
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def _keys_guard(host: str) -> int:
+    """Off loopback, keys are required: refuse to start without any (or with API_AUTH=off)."""
+    from storage import Database, get_settings
+    from storage.keys import active_key_count
+
+    settings = get_settings()
+    if is_loopback(host):
+        return 0
+    if settings.api_auth == "off":
+        print(f"spiral-inspect: refusing to start: API_AUTH=off on {host}, which is not a loopback address; "
+              "keys may be off only when binding 127.0.0.1", file=sys.stderr)
+        return 2
+    db = Database(settings.database_url)
+    try:
+        count = active_key_count(db) + len(settings.api_key_owners())
+    finally:
+        db.dispose()
+    if not count:
+        print(f"spiral-inspect: refusing to start: binding {host} (not loopback) without API keys would let anyone "
+              "on the network read and make plans. Create a key first (`spiral-inspect keys create --owner NAME`) "
+              "or bind 127.0.0.1", file=sys.stderr)
+        return 2
+    os.environ["API_AUTH"] = "required"      # for this process and uvicorn's workers: never fall back to no keys
+    get_settings.cache_clear()
+    return 0
+
+
 def run_serve(args) -> int:
     if rc := _check_schema():
+        return rc
+    if rc := _keys_guard(args.host):
         return rc
     import uvicorn
 
@@ -77,3 +130,31 @@ def run_migrate(args) -> int:
     db.dispose()
     return 0
 
+
+
+def run_keys(args) -> int:
+    from storage import Database, get_settings
+    from storage.keys import create_key, list_keys, revoke_key
+
+    if rc := _check_schema():
+        return rc
+    db = Database(get_settings().database_url)
+    try:
+        if args.keys_command == "create":
+            key_id, key = create_key(db, args.owner, admin=args.admin)
+            print(f"key id {key_id} for owner {args.owner!r}{' (admin)' if args.admin else ''}; the key, shown "
+                  "only now:", file=sys.stderr)
+            print(key)
+        elif args.keys_command == "list":
+            for k in list_keys(db):
+                state = f"revoked {k['revoked_at']:%Y-%m-%d %H:%M}" if k["revoked_at"] else "active"
+                print(f"{k['id']}  {k['owner']:<24} {'admin' if k['admin'] else 'user '}  "
+                      f"created {k['created_at']:%Y-%m-%d %H:%M}  {state}")
+        elif args.keys_command == "revoke":
+            if not revoke_key(db, args.key_id):
+                print(f"spiral-inspect: no active key {args.key_id}", file=sys.stderr)
+                return 1
+            print(f"revoked {args.key_id} (the API forgets it within KEY_CACHE_S)", file=sys.stderr)
+    finally:
+        db.dispose()
+    return 0

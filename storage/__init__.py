@@ -2,10 +2,10 @@
 
 from .coverage import pack_facets, unpack_facets
 from .db import Database, SchemaNotCurrent, is_transient
-from .models import (ACTIVE_STATUSES, ANONYMOUS, SCHEMA_REVISION, STATUSES, Base, ExportRow, MeshRow,
+from .models import (ACTIVE_STATUSES, ANONYMOUS, ApiKeyRow, SCHEMA_REVISION, STATUSES, Base, ExportRow, MeshRow,
                      PlanRow, ResultRow, utcnow)
 from .settings import PLAN_TASK, Settings, get_settings
 
-__all__ = ["Database", "SchemaNotCurrent", "is_transient", "Base", "PlanRow", "MeshRow", "ResultRow",
+__all__ = ["ApiKeyRow", "Database", "SchemaNotCurrent", "is_transient", "Base", "PlanRow", "MeshRow", "ResultRow",
            "ExportRow", "STATUSES", "ACTIVE_STATUSES", "ANONYMOUS", "SCHEMA_REVISION", "utcnow",
            "PLAN_TASK", "Settings", "get_settings", "pack_facets", "unpack_facets"]

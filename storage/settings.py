@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from functools import lru_cache
+from typing import Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -39,7 +40,17 @@ class Settings(BaseSettings):
                                         "published again (its message may have been lost with the broker).")
     progress_interval_s: float = Field(0.5, ge=0, description="Least time between two progress writes of a plan.")
     worker_concurrency: int = Field(1, ge=1, description="Plans one worker process runs at once.")
-    api_keys: str = Field("", description="Comma-separated key=owner pairs; empty: no authentication, owner 'anonymous'.")
+    api_keys: str = Field("", description="Comma-separated key=owner pairs, hashed at start and never stored (keys made "
+                          "with `spiral-inspect keys create` live hashed in the database).")
+    api_auth: Literal["auto", "required", "off"] = Field(
+        "auto", description="auto: a key is needed once any key exists; required: always (set by `serve` on a "
+                            "non-loopback address); off: never (refused on a non-loopback address).")
+    key_cache_s: float = Field(10.0, ge=0, description="How long the API caches a key lookup (a revoked key works "
+                                                       "up to this long).")
+    rate_limit_per_s: float = Field(50.0, ge=0, description="Requests per second per key (per client address without "
+                                                             "keys) to /plans*, in each API process; 0: no limit.")
+    rate_limit_burst: int = Field(200, ge=1, description="Requests a key may send at once before the rate applies.")
+    cors_origins: str = Field("", description="Comma-separated origins allowed by CORS; empty (default): CORS off.")
 
     @field_validator("database_url")
     @classmethod

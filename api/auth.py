@@ -1,0 +1,118 @@
+"""Who is calling (API keys) and how fast they may (a token bucket per key).
+
+Keys are looked up by their SHA-256 in the api_keys table (made by `spiral-inspect keys create`);
+keys given in API_KEYS are hashed when the API starts and kept only as digests. Lookups are cached
+for KEY_CACHE_S, so a revoked key stops working within that time.
+
+The rate limiter is a token bucket per key (per client address when keys are off), in each API
+process: with N uvicorn workers a key gets up to N times the rate. Good enough against a runaway
+client; a shared limit across processes would need Redis and is not done.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+
+from fastapi import Request
+
+from storage import ANONYMOUS, Settings
+from storage.keys import active_key_count, digest, lookup
+
+from .errors import ApiError
+
+
+@dataclass(frozen=True)
+class Caller:
+    owner: str
+    admin: bool = False
+    bucket: str = ""          # what the rate limit counts against
+
+
+class Keys:
+    def __init__(self, settings: Settings, db):
+        self.settings = settings
+        self.db = db
+        self.env = {digest(k): owner for k, owner in settings.api_key_owners().items()}
+        self.ttl = settings.key_cache_s
+        self._cache: dict[str, tuple[float, tuple[str, bool] | None]] = {}
+        self._any: tuple[float, bool] | None = None
+        self._lock = threading.Lock()
+
+    def required(self) -> bool:
+        """Whether a key must be sent: API_AUTH=required, or (auto) once any key exists."""
+        mode = self.settings.api_auth
+        if mode == "off":
+            return False
+        if mode == "required" or self.env:
+            return True
+        now = time.monotonic()
+        if self._any is None or self._any[0] < now:
+            self._any = (now + self.ttl, active_key_count(self.db()) > 0)
+        return self._any[1]
+
+    def resolve(self, key: str) -> tuple[str, bool] | None:
+        d = digest(key)
+        if d in self.env:
+            return self.env[d], False
+        now = time.monotonic()
+        hit = self._cache.get(d)
+        if hit and hit[0] > now:
+            return hit[1]
+        found = lookup(self.db(), d)
+        with self._lock:
+            if len(self._cache) > 10_000:
+                self._cache.clear()
+            self._cache[d] = (now + self.ttl, found)
+        return found
+
+
+class RateLimiter:
+    """Token buckets: `rate` requests per second on average, bursts of up to `burst`."""
+
+    def __init__(self, rate: float, burst: int):
+        self.rate, self.burst = rate, max(1, burst)
+        self.buckets: dict[str, tuple[float, float]] = {}
+        self._lock = threading.Lock()
+
+    def take(self, name: str) -> float:
+        """0 if allowed, else the seconds until the next request would be."""
+        if self.rate <= 0:
+            return 0.0
+        now = time.monotonic()
+        with self._lock:
+            tokens, last = self.buckets.get(name, (float(self.burst), now))
+            tokens = min(float(self.burst), tokens + (now - last) * self.rate)
+            if tokens >= 1.0:
+                self.buckets[name] = (tokens - 1.0, now)
+                return 0.0
+            self.buckets[name] = (tokens, now)
+            if len(self.buckets) > 100_000:
+                self.buckets.clear()
+            return (1.0 - tokens) / self.rate
+
+
+def make_caller_dependency(settings: Settings, keys: Keys, limiter: RateLimiter):
+    async def caller(request: Request) -> Caller:    # async: no threadpool hop on every request
+        if keys.required():
+            key = request.headers.get("x-api-key")
+            auth = request.headers.get("authorization", "")
+            if not key and auth.lower().startswith("bearer "):
+                key = auth[7:].strip()
+            found = keys.resolve(key) if key else None
+            if found is None:
+                raise ApiError(401, "unauthorized", "send a valid API key (Authorization: Bearer <key> or X-API-Key)",
+                               headers={"WWW-Authenticate": "Bearer"})
+            who = Caller(owner=found[0], admin=found[1], bucket="key:" + digest(key)[:16])
+        else:
+            who = Caller(owner=ANONYMOUS, bucket="ip:" + (request.client.host if request.client else "?"))
+        wait = limiter.take(who.bucket)
+        if wait:
+            retry = max(1, math.ceil(wait))
+            raise ApiError(429, "rate_limited", f"too many requests for this key: try again in {retry} s",
+                           {"rate_per_s": limiter.rate, "burst": limiter.burst}, headers={"Retry-After": str(retry)})
+        return who
+
+    return caller

@@ -1,0 +1,121 @@
+"""Security (issue 5): API keys stored hashed, plans scoped to their owner (404 to others, lists too),
+an admin key for operations, keys required off loopback, per-key rate limits, CORS off by default,
+no file path from a user-supplied name."""
+
+from __future__ import annotations
+
+import hashlib
+import sqlite3
+import time
+
+import httpx
+
+from spiral_inspect.service_stack import free_port, wait_for_status
+
+from .conftest import assert_error, mesh_path, post_mesh, start_stack
+
+SMALL = "eth_hoa_hakanaia.stl"
+
+
+def make_key(stack, owner: str, *admin: str) -> str:
+    done = stack.run_cli("keys", "create", "--owner", owner, *admin)
+    assert done.returncode == 0, done.stderr
+    key = done.stdout.strip()
+    assert key.startswith("si_") and len(key) > 40
+    return key
+
+
+def test_api_keys_owners_admin_and_rate_limits(tmp_path):
+    db_file = tmp_path / "k.sqlite3"
+    stack = start_stack("keys", {"DATABASE_URL": f"sqlite:///{db_file}", "BROKER_URL": f"filesystem://{tmp_path}/broker",
+                                 "KEY_CACHE_S": "0", "RATE_LIMIT_PER_S": "2", "RATE_LIMIT_BURST": "40"},
+                        tmp_path, workers=0)
+    try:
+        with httpx.Client(base_url=stack.url, timeout=30) as client:
+            # no key exists yet: the embedded default on 127.0.0.1 serves without keys
+            assert client.get("/plans").status_code == 200
+            alice_key, bob_key = make_key(stack, "alice"), make_key(stack, "bob")
+            admin_key = make_key(stack, "ops", "--admin")
+            alice, bob = {"Authorization": f"Bearer {alice_key}"}, {"Authorization": f"Bearer {bob_key}"}
+            admin = {"Authorization": f"Bearer {admin_key}"}
+            # now that keys exist, every /plans call needs one; health, ready and info do not
+            assert client.get("/health").status_code == 200 and client.get("/info").status_code == 200
+            assert_error(client.get("/plans"), 401, "unauthorized")
+            assert_error(client.get("/plans", headers={"Authorization": "Bearer si_wrong"}), 401, "unauthorized")
+            assert_error(post_mesh(client, mesh_path(SMALL)), 401, "unauthorized")
+
+            plan_id = post_mesh(client, mesh_path(SMALL), headers=alice).json()["id"]
+            assert client.get(f"/plans/{plan_id}", headers=alice).status_code == 200
+            for url in (f"/plans/{plan_id}", f"/plans/{plan_id}/plan", f"/plans/{plan_id}/exports/csv"):
+                assert_error(client.get(url, headers=bob), 404, "plan_not_found")
+            assert_error(client.delete(f"/plans/{plan_id}", headers=bob), 404, "plan_not_found")
+            assert client.get("/plans", headers=bob).json()["items"] == []
+            assert [p["id"] for p in client.get("/plans", headers=alice).json()["items"]] == [plan_id]
+            # the admin key sees every plan
+            assert client.get(f"/plans/{plan_id}", headers=admin).status_code == 200
+            assert plan_id in [p["id"] for p in client.get("/plans", headers=admin).json()["items"]]
+            # one Idempotency-Key namespace per owner
+            same = {"Idempotency-Key": "same"}
+            a = post_mesh(client, mesh_path(SMALL), headers={**alice, **same}).json()["id"]
+            b = post_mesh(client, mesh_path(SMALL), headers={**bob, **same}).json()["id"]
+            assert a != b
+
+            # stored as SHA-256 only: no key appears in the database
+            with sqlite3.connect(db_file) as conn:
+                digests = {r[0] for r in conn.execute("SELECT key_sha256 FROM api_keys")}
+            assert digests == {hashlib.sha256(k.encode()).hexdigest() for k in (alice_key, bob_key, admin_key)}
+            raw = b"".join(p.read_bytes() for p in tmp_path.glob("k.sqlite3*"))
+            assert not any(k.encode() in raw for k in (alice_key, bob_key, admin_key))
+
+            # per-key rate limit: bob runs his bucket dry, alice is still served
+            answers = [client.get("/plans", headers=bob) for _ in range(60)]
+            limited = [r for r in answers if r.status_code == 429]
+            assert limited, [r.status_code for r in answers]
+            assert all(r.status_code in (200, 429) for r in answers)
+            error = assert_error(limited[0], 429, "rate_limited")
+            retry_after = int(limited[0].headers["Retry-After"])
+            assert retry_after >= 1 and error["details"]["rate_per_s"] == 2
+            assert client.get("/plans", headers=alice).status_code == 200
+            time.sleep(retry_after)
+            assert client.get("/plans", headers=bob).status_code == 200
+
+            # a revoked key stops working
+            listed = stack.run_cli("keys", "list")
+            bob_id = next(line.split()[0] for line in listed.stdout.splitlines() if " bob " in line)
+            assert stack.run_cli("keys", "revoke", bob_id).returncode == 0
+            assert_error(client.get("/plans", headers=bob), 401, "unauthorized")
+    finally:
+        stack.stop()
+
+
+def test_keys_are_required_off_loopback(tmp_path):
+    stack = start_stack("bind", {"DATABASE_URL": f"sqlite:///{tmp_path}/b.sqlite3",
+                                 "BROKER_URL": f"filesystem://{tmp_path}/broker"}, tmp_path, workers=0)
+    try:
+        stack.stop()       # only its migrated database is needed: `serve` must refuse before binding anything
+        port = str(free_port())
+        done = stack.run_cli("serve", "--host", "0.0.0.0", "--port", port, timeout=60)
+        assert done.returncode == 2, (done.stdout, done.stderr)
+        assert "refusing to start" in done.stderr and "keys create" in done.stderr
+        stack.env["API_AUTH"] = "off"
+        make_key(stack, "someone")
+        done = stack.run_cli("serve", "--host", "0.0.0.0", "--port", port, timeout=60)
+        assert done.returncode == 2 and "API_AUTH=off" in done.stderr, done.stderr
+    finally:
+        stack.stop()
+
+
+def test_cors_is_off_and_user_file_names_build_no_paths(api):
+    r = api.get("/plans", headers={"Origin": "https://evil.example"})
+    assert r.status_code == 200 and "access-control-allow-origin" not in r.headers
+    pre = api.options("/plans", headers={"Origin": "https://evil.example", "Access-Control-Request-Method": "POST"})
+    assert "access-control-allow-origin" not in pre.headers
+    hostile = '../../../etc/"passwd\r\nX-Injected: 1.stl'
+    response = post_mesh(api, mesh_path(SMALL), filename=hostile)
+    assert response.status_code == 202, response.text
+    done = wait_for_status(api, response.json()["id"])
+    assert done["status"] == "succeeded"
+    export = api.get(f"/plans/{done['id']}/exports/csv")
+    assert export.headers["content-disposition"] == 'attachment; filename="path.csv"'   # a fixed name
+    assert "passwd" in done["mesh"]["filename"]        # the upload's name is only stored, as data
+    assert "x-injected" not in export.headers
