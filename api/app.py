@@ -18,7 +18,7 @@ from pydantic import ValidationError
 from sqlalchemy import and_, bindparam, delete, func, or_, select, true
 from sqlalchemy.exc import IntegrityError
 
-from planner_core import SCHEMA, InputError, MeshError, PlanParams, load_mesh
+from planner_core import SCHEMA, InputError, MeshError, PlanParams, check_plannable, load_mesh
 from storage import (ANONYMOUS, STATUSES, Database, SchemaNotCurrent, ExportRow, MeshRow, PlanRow, ResultRow, Settings,
                      get_settings, utcnow)
 from storage.sweep import Sweeper
@@ -236,6 +236,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 return accepted(replay, replayed=True)
         try:
             loaded = await run_in_threadpool(load_mesh, upload.mesh, params, upload.mesh_filename)
+            check_plannable(loaded, params)
         except MeshError as exc:
             status = 415 if exc.code in UNSUPPORTED_MESH_CODES else 422
             return error_response(status, exc.code, exc.message, exc.details or None)

@@ -5,7 +5,7 @@ from .load import LoadedMesh, load_mesh
 from .params import PlanParams
 from .types import SCHEMA, Plan
 
-__all__ = ["plan", "Plan", "PlanParams", "load_mesh", "LoadedMesh", "PlannerError", "InputError",
+__all__ = ["plan", "check_plannable", "Plan", "PlanParams", "load_mesh", "LoadedMesh", "PlannerError", "InputError",
            "MeshError", "PlanningFailed", "SCHEMA"]
 
 
@@ -18,3 +18,11 @@ def plan(mesh, params: PlanParams | dict | None = None, progress=None, filename:
     from .pipeline import run_pipeline
 
     return run_pipeline(mesh, params, progress=progress, filename=filename)
+
+
+def check_plannable(loaded: LoadedMesh, params: PlanParams) -> None:
+    """The checks of parameters against the loaded mesh that the planner makes before any work (the
+    voxel grid size), so a service can refuse at upload what the planner would refuse later."""
+    from .pipeline import check_voxel_grid
+
+    check_voxel_grid(loaded.surface.extents, params)

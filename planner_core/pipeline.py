@@ -62,6 +62,18 @@ class _Pool:
         return out
 
 
+def check_voxel_grid(extents, params: PlanParams) -> float:
+    """The occupancy voxel edge for a mesh of these extents; InputError when the grid would be too big."""
+    extents = np.asarray(extents, dtype=float)
+    voxel = float(params.voxel_size) if params.voxel_size else auto_voxel_size(extents)
+    cells = np.prod(np.ceil(extents / voxel) + 7)
+    if cells > MAX_GRID_CELLS:
+        raise InputError(f"voxel_size {voxel:g} m is too small for a {np.max(extents):.1f} m model "
+                         f"({cells:.3g} voxels): use at least {np.max(extents) / 300:.3g} m",
+                         code="invalid_params", details={"errors": [{"field": "voxel_size", "message": "too small"}]})
+    return voxel
+
+
 def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     params = parse_params(params)
     timings: dict[str, float] = {}
@@ -88,12 +100,7 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     V, F = np.asarray(surface.vertices), np.asarray(surface.faces)
     n_facets = len(F)
     ground_z = float(params.ground_z) if params.ground_z is not None else float(surface.bounds[0][2])
-    voxel = float(params.voxel_size) if params.voxel_size else auto_voxel_size(surface.extents)
-    cells = np.prod(np.ceil(surface.extents / voxel) + 7)
-    if cells > MAX_GRID_CELLS:
-        raise InputError(f"voxel_size {voxel:g} m is too small for a {np.max(surface.extents):.1f} m model "
-                         f"({cells:.3g} voxels): use at least {np.max(surface.extents) / 300:.3g} m",
-                         code="invalid_params", details={"errors": [{"field": "voxel_size", "message": "too small"}]})
+    voxel = check_voxel_grid(surface.extents, params)
     done("load")
 
     # 2. occupancy and skeleton

@@ -31,6 +31,8 @@ class Settings(BaseSettings):
     max_triangles: int = Field(1_000_000, gt=0, description="Largest mesh accepted, triangles (caps params.max_triangles).")
     plan_soft_time_limit_s: float = Field(600.0, gt=0, description="Planning time after which a plan fails with time_limit_exceeded.")
     plan_hard_time_limit_s: float = Field(660.0, gt=0, description="Planning time after which the worker process is killed.")
+    plan_memory_limit_mb: int = Field(8192, ge=0, description="Address space a worker's pool process may use, MB "
+                                      "(RLIMIT_AS); past it a plan fails with memory_limit_exceeded. 0: no limit.")
     plan_max_attempts: int = Field(3, ge=1, description="Deliveries of one plan (worker crashes) before it is failed.")
     plan_lease_s: float = Field(30.0, gt=0, description="A running plan's lease: a worker renews it every third of this; "
                                 "a plan whose lease ran out (its worker died) is requeued by the sweeper.")

@@ -56,6 +56,21 @@ def _after_fork(**_):
     # connections inherited from the parent must not be shared with it
     if _database is not None:
         _database.engine.dispose(close=False)
+    limit_memory(settings.plan_memory_limit_mb)
+
+
+def limit_memory(megabytes: int) -> None:
+    """Cap this (pool) process's address space: an allocation past it raises MemoryError, which fails
+    the plan with memory_limit_exceeded, instead of the machine running out of memory."""
+    if not megabytes:
+        return
+    import resource
+
+    _, hard = resource.getrlimit(resource.RLIMIT_AS)
+    limit = megabytes * 1024 * 1024
+    if hard != resource.RLIM_INFINITY:
+        limit = min(limit, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
 
 
 def _clean_processed_messages(max_age_s: float = 86400) -> None:

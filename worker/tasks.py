@@ -190,6 +190,13 @@ def _run(plan_id: str, worker: str, retry: bool = False) -> str:
     except PlannerError as exc:
         mark_failed(plan_id, exc.to_dict())
         return "failed"
+    except MemoryError:
+        limit = settings.plan_memory_limit_mb
+        log.warning("plan %s: out of memory (limit %d MB)", plan_id, limit)
+        mark_failed(plan_id, error_doc("memory_limit_exceeded",
+                                       f"planning needed more memory than the limit of {limit} MB (a smaller "
+                                       "voxel_size or curve_step, or a bigger mesh, asks for more)", limit_mb=limit))
+        return "failed"
     except Exception as exc:
         if is_transient(exc):
             raise

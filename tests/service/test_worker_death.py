@@ -104,3 +104,33 @@ def test_queued_plans_survive_a_redis_restart_that_lost_their_messages(tmp_path)
         stack.stop()
         broker.terminate()
         broker.wait(10)
+
+
+MEMORY_PROBE = """
+import sys
+import numpy as np
+from storage import Settings
+from worker.tasks import _run  # noqa: F401  (the task module imports, with its MemoryError handling)
+from worker.app import limit_memory
+limit_memory(int(sys.argv[1]))
+try:
+    np.ones(3 * 1024**3, dtype=np.uint8)
+except MemoryError:
+    print("MemoryError")
+"""
+
+
+def test_the_pool_process_memory_limit_turns_an_explosion_into_memory_error(tmp_path):
+    """What worker_process_init applies in every pool process (PLAN_MEMORY_LIMIT_MB, RLIMIT_AS): a 3 GB
+    allocation under a 2 GB limit raises MemoryError, which the task turns into failed
+    memory_limit_exceeded, instead of the machine running out of memory."""
+    import subprocess
+    import sys
+
+    from spiral_inspect.service_stack import REPO
+
+    env = {**ServiceStack({}, tmp_path).env, "DATABASE_URL": f"sqlite:///{tmp_path}/m.sqlite3",
+           "BROKER_URL": f"filesystem://{tmp_path}/broker"}
+    done = subprocess.run([sys.executable, "-c", MEMORY_PROBE, "2048"], env=env, cwd=REPO, capture_output=True,
+                          text=True, timeout=120)
+    assert done.stdout.strip() == "MemoryError", (done.stdout, done.stderr[-2000:])
