@@ -10,19 +10,32 @@ import time
 
 import httpx
 
-from spiral_inspect.service_stack import free_port, wait_for_status
+from spiral_inspect.service_stack import ServiceStack, free_port, wait_for_status
 
 from .conftest import assert_error, mesh_path, post_mesh, start_stack
 
 SMALL = "eth_hoa_hakanaia.stl"
 
 
-def make_key(stack, owner: str, *admin: str) -> str:
+def make_key(stack, owner: str, *admin: str) -> tuple[str, str]:
+    """`spiral-inspect keys create`: (key id, key)."""
     done = stack.run_cli("keys", "create", "--owner", owner, *admin)
     assert done.returncode == 0, done.stderr
     key = done.stdout.strip()
     assert key.startswith("si_") and len(key) > 40
-    return key
+    return done.stderr.split("key id ", 1)[1].split()[0], key
+
+
+def direct_key(database_url: str, owner: str, admin: bool = False) -> str:
+    """The same function the CLI calls, in this process (each CLI run costs seconds of imports)."""
+    from storage import Database
+    from storage.keys import create_key
+
+    db = Database(database_url)
+    try:
+        return create_key(db, owner, admin=admin)[1]
+    finally:
+        db.dispose()
 
 
 def test_api_keys_owners_admin_and_rate_limits(tmp_path):
@@ -34,8 +47,9 @@ def test_api_keys_owners_admin_and_rate_limits(tmp_path):
         with httpx.Client(base_url=stack.url, timeout=30) as client:
             # no key exists yet: the embedded default on 127.0.0.1 serves without keys
             assert client.get("/plans").status_code == 200
-            alice_key, bob_key = make_key(stack, "alice"), make_key(stack, "bob")
-            admin_key = make_key(stack, "ops", "--admin")
+            _, alice_key = make_key(stack, "alice")
+            bob_id, bob_key = make_key(stack, "bob")
+            admin_key = direct_key(stack.env["DATABASE_URL"], "ops", admin=True)
             alice, bob = {"Authorization": f"Bearer {alice_key}"}, {"Authorization": f"Bearer {bob_key}"}
             admin = {"Authorization": f"Bearer {admin_key}"}
             # now that keys exist, every /plans call needs one; health, ready and info do not
@@ -80,8 +94,6 @@ def test_api_keys_owners_admin_and_rate_limits(tmp_path):
             assert client.get("/plans", headers=bob).status_code == 200
 
             # a revoked key stops working
-            listed = stack.run_cli("keys", "list")
-            bob_id = next(line.split()[0] for line in listed.stdout.splitlines() if " bob " in line)
             assert stack.run_cli("keys", "revoke", bob_id).returncode == 0
             assert_error(client.get("/plans", headers=bob), 401, "unauthorized")
     finally:
@@ -89,16 +101,16 @@ def test_api_keys_owners_admin_and_rate_limits(tmp_path):
 
 
 def test_keys_are_required_off_loopback(tmp_path):
-    stack = start_stack("bind", {"DATABASE_URL": f"sqlite:///{tmp_path}/b.sqlite3",
-                                 "BROKER_URL": f"filesystem://{tmp_path}/broker"}, tmp_path, workers=0)
+    stack = ServiceStack({"DATABASE_URL": f"sqlite:///{tmp_path}/b.sqlite3",
+                          "BROKER_URL": f"filesystem://{tmp_path}/broker"}, tmp_path, workers=0, name="bind")
     try:
-        stack.stop()       # only its migrated database is needed: `serve` must refuse before binding anything
+        stack.migrate()     # only a migrated database is needed: `serve` must refuse before binding anything
         port = str(free_port())
         done = stack.run_cli("serve", "--host", "0.0.0.0", "--port", port, timeout=60)
         assert done.returncode == 2, (done.stdout, done.stderr)
         assert "refusing to start" in done.stderr and "keys create" in done.stderr
         stack.env["API_AUTH"] = "off"
-        make_key(stack, "someone")
+        direct_key(stack.env["DATABASE_URL"], "someone")
         done = stack.run_cli("serve", "--host", "0.0.0.0", "--port", port, timeout=60)
         assert done.returncode == 2 and "API_AUTH=off" in done.stderr, done.stderr
     finally:

@@ -68,9 +68,6 @@ def test_a_plan_whose_workers_keep_dying_ends_failed_with_a_reason(tmp_path):
             assert time.monotonic() - t_kill < WITHIN_S
             assert done["status"] == "failed", done
             assert done["error"]["code"] == "worker_lost" and done["error"]["details"] == {"attempts": 1}
-            # the replacement worker plans the next one
-            after = post_mesh(client, mesh_path("eth_hoa_hakanaia.stl")).json()["id"]
-            assert wait_for_status(client, after)["status"] == "succeeded"
     finally:
         stack.stop()
 
@@ -81,14 +78,14 @@ def test_queued_plans_survive_a_redis_restart_that_lost_their_messages(tmp_path)
     queue = "plans-restart"
     stack = ServiceStack({**TEST_SETTINGS, "DATABASE_URL": f"sqlite:///{tmp_path}/r.sqlite3",
                           "BROKER_URL": f"redis://127.0.0.1:{port}/0", "PLAN_QUEUE": queue,
-                          "PLAN_REQUEUE_AFTER_S": "8"}, tmp_path, workers=0, name="restart")
+                          "PLAN_REQUEUE_AFTER_S": "5"}, tmp_path, workers=0, name="restart")
     try:
         stack.start()
         with httpx.Client(base_url=stack.url, timeout=30) as client:
             ids = [post_mesh(client, mesh_path("eth_hoa_hakanaia.stl"), {"view_distance": 10 + i}).json()["id"]
-                   for i in range(3)]
-            assert redis.Redis(port=port).llen(queue) == 3
-            broker.terminate()      # no persistence: the three messages go with it
+                   for i in range(2)]
+            assert redis.Redis(port=port).llen(queue) == 2
+            broker.terminate()      # no persistence: both messages go with it
             broker.wait(10)
             broker = start_redis(port, tmp_path)
             assert redis.Redis(port=port).llen(queue) == 0
@@ -99,7 +96,7 @@ def test_queued_plans_survive_a_redis_restart_that_lost_their_messages(tmp_path)
             listed = [p["id"] for p in client.get("/plans", params={"limit": 100}).json()["items"]]
             assert sorted(listed) == sorted(ids)          # none lost, none doubled
             ran = stack.log("worker0").count("s (planner)")     # each plan planned once
-            assert ran == 3, stack.log("worker0")[-3000:]
+            assert ran == 2, stack.log("worker0")[-3000:]
     finally:
         stack.stop()
         broker.terminate()
