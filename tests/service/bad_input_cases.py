@@ -115,15 +115,23 @@ def glb_bytes() -> bytes:
 
 @lru_cache(maxsize=1)
 def glb_bomb() -> bytes:
-    """A small GLB (one sphere of 20,480 triangles) drawn 2,000 times: 41 M triangles from ~0.5 MB."""
+    """A small GLB (one sphere of 20,480 triangles) drawn by 2,000 nodes: 41 M triangles from ~0.5 MB.
+    Made from trimesh's GLB of the one sphere, with the extra nodes written into its JSON chunk."""
     import trimesh
 
-    sphere = trimesh.creation.icosphere(subdivisions=5)
-    scene = trimesh.Scene()
-    for i in range(2000):
-        scene.add_geometry(sphere, geom_name="sphere", node_name=f"n{i}",
-                           transform=trimesh.transformations.translation_matrix([3.0 * (i % 50), 3.0 * (i // 50), 0]))
-    return scene.export(file_type="glb")
+    glb = trimesh.creation.icosphere(subdivisions=5).export(file_type="glb")
+    json_len = struct.unpack("<I", glb[12:16])[0]
+    doc = json.loads(glb[20:20 + json_len])
+    rest = glb[20 + json_len:]                        # the binary chunk, unchanged
+    mesh_node = next(n for n in doc["nodes"] if "mesh" in n)
+    first = len(doc["nodes"])
+    doc["nodes"] += [{"mesh": mesh_node["mesh"], "translation": [3.0 * (i % 50), 3.0 * (i // 50), 0.0]}
+                     for i in range(2000)]
+    doc["scenes"][doc.get("scene", 0)]["nodes"] += list(range(first, first + 2000))
+    text = json.dumps(doc, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 4)                   # chunks are 4-byte aligned
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text + rest
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
 
 
 def ply_bytes() -> bytes:

@@ -27,7 +27,7 @@ RUN = uuid.uuid4().hex[:10]
 # quick writes so tests see progress; generous limits (the time-limit test sets its own)
 TEST_SETTINGS = {"PROGRESS_INTERVAL_S": "0", "API_KEYS": "", "MAX_UPLOAD_BYTES": str(4 * 1024 * 1024),
                  # short leases and frequent sweeps so the worker-death tests end quickly
-                 "PLAN_LEASE_S": "9", "SWEEP_INTERVAL_S": "1",
+                 "PLAN_LEASE_S": "6", "SWEEP_INTERVAL_S": "1",
                  # the tests poll fast from one address; test_security.py checks the limiter with its own
                  "RATE_LIMIT_PER_S": "0"}
 
