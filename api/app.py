@@ -21,6 +21,7 @@ from sqlalchemy.exc import IntegrityError
 from planner_core import SCHEMA, InputError, MeshError, PlanParams, check_plannable, load_mesh
 from storage import (ANONYMOUS, STATUSES, Database, SchemaNotCurrent, ExportRow, MeshRow, PlanRow, ResultRow, Settings,
                      get_settings, utcnow)
+from storage.pending import pending_plan_ids
 from storage.sweep import Sweeper
 
 from . import schemas
@@ -166,7 +167,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.db = db
         app.state.queue = PlanQueue(settings)
         # requeues plans of dead workers and republishes lost messages (also run by every worker)
-        sweeper = Sweeper(db, settings, app.state.queue.enqueue, name="api-sweeper")
+        sweeper = Sweeper(db, settings, app.state.queue.enqueue, name="api-sweeper",
+                          pending=lambda: pending_plan_ids(app.state.queue.celery, settings.plan_queue))
         sweeper.start()
         yield
         sweeper.stop()

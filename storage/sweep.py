@@ -6,7 +6,8 @@ that is gone. The database is the source of truth; the broker only carries "plan
   worker dies (SIGKILL, machine gone) the lease runs out; the sweeper then puts the plan back to
   `queued` and publishes it again, or, after PLAN_MAX_ATTEMPTS deliveries, fails it with `worker_lost`.
 - A queued plan whose last publish is older than PLAN_REQUEUE_AFTER_S (a Redis restarted without its
-  data loses its messages) is published again. A delivery of a plan that is already finished, or running
+  data loses its messages) is published again, unless the broker still holds its message
+  (storage/pending.py looks). A delivery of a plan that is already finished, or running
   on another live worker, does nothing (worker/tasks.py), so an extra message costs one read.
 
 Every change is a compare-and-set UPDATE, so any number of sweepers (the API's and every worker's) can
@@ -38,10 +39,12 @@ def worker_lost_error(attempts: int) -> dict:
             "details": {"attempts": attempts}}
 
 
-def sweep(db, settings: Settings, publish: Callable[[str], None]) -> dict[str, list[str]]:
-    """One pass; returns the ids it requeued, failed and republished."""
+def sweep(db, settings: Settings, publish: Callable[[str], None],
+          pending: Callable[[], set[str] | None] | None = None) -> dict[str, list[str]]:
+    """One pass; returns the ids it requeued, failed and republished. `pending()`: the plan ids that
+    have a message in the broker (None: unknown), so a plan waiting in a long queue is not published twice."""
     now = utcnow()
-    out = {"requeued": [], "failed": [], "republished": []}
+    out = {"requeued": [], "failed": [], "republished": [], "still_queued": []}
     stale_start = now - timedelta(seconds=settings.plan_lease_s)
     expired = and_(PlanRow.status == "running",
                    or_(PlanRow.lease_expires_at < now,
@@ -73,9 +76,13 @@ def sweep(db, settings: Settings, publish: Callable[[str], None]) -> dict[str, l
     waiting = and_(PlanRow.status == "queued", or_(PlanRow.enqueued_at.is_(None), PlanRow.enqueued_at < old))
     with db.read() as conn:
         ids = list(conn.execute(select(PlanRow.id).where(waiting).order_by(PlanRow.created_at).limit(BATCH)).scalars())
+    in_broker = (pending() if pending else None) if ids else None
     for plan_id in ids:
         with db.write() as s:
             changed = s.execute(update(PlanRow).where(PlanRow.id == plan_id, waiting).values(enqueued_at=now)).rowcount
+        if changed and in_broker is not None and plan_id in in_broker:
+            out["still_queued"].append(plan_id)      # its message is there: it only waits its turn
+            continue
         if changed and _publish(db, publish, plan_id):
             log.info("plan %s: queued since before %s without starting: published again", plan_id, old.isoformat())
             out["republished"].append(plan_id)
@@ -98,9 +105,10 @@ class Sweeper(threading.Thread):
     """Runs `sweep` every SWEEP_INTERVAL_S in a daemon thread (and `extra()` every `extra_interval` s)."""
 
     def __init__(self, db, settings: Settings, publish: Callable[[str], None], name: str = "sweeper",
-                 extra: Callable[[], None] | None = None, extra_interval: float | None = None):
+                 extra: Callable[[], None] | None = None, extra_interval: float | None = None,
+                 pending: Callable[[], set[str] | None] | None = None):
         super().__init__(name=name, daemon=True)
-        self.db, self.settings, self.publish = db, settings, publish
+        self.db, self.settings, self.publish, self.pending = db, settings, publish, pending
         self.extra, self.extra_interval = extra, extra_interval
         self.stopping = threading.Event()
 
@@ -114,7 +122,7 @@ class Sweeper(threading.Thread):
                 self._guarded(self.extra)
             if clock >= next_sweep:
                 next_sweep = clock + self.settings.sweep_interval_s
-                self._guarded(lambda: sweep(self.db, self.settings, self.publish))
+                self._guarded(lambda: sweep(self.db, self.settings, self.publish, self.pending))
             self.stopping.wait(tick)
 
     def _guarded(self, fn) -> None:

@@ -10,6 +10,7 @@ from celery import Celery
 from celery.signals import worker_init, worker_process_init, worker_ready, worker_shutdown
 
 from storage import PLAN_TASK, Database, SchemaNotCurrent, get_settings
+from storage.pending import pending_plan_ids
 from storage.sweep import Sweeper
 
 log = logging.getLogger("spiral_inspect.worker")
@@ -120,7 +121,8 @@ def _start_sweeper(sender=None, **_):
         app.send_task(PLAN_TASK, args=[plan_id], task_id=plan_id, retry=True)
 
     _sweeper = Sweeper(database(), settings, publish, name="worker-sweeper",
-                       extra=lambda: renew_leases(hostname), extra_interval=settings.plan_lease_s / 3)
+                       extra=lambda: renew_leases(hostname), extra_interval=settings.plan_lease_s / 3,
+                       pending=lambda: pending_plan_ids(app, settings.plan_queue))
     _sweeper.start()
     log.info("lease heartbeat every %.1f s and sweeper every %.1f s started for %s",
              settings.plan_lease_s / 3, settings.sweep_interval_s, hostname)

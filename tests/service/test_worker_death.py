@@ -85,6 +85,9 @@ def test_queued_plans_survive_a_redis_restart_that_lost_their_messages(tmp_path)
             ids = [post_mesh(client, mesh_path("eth_hoa_hakanaia.stl"), {"view_distance": 10 + i}).json()["id"]
                    for i in range(2)]
             assert redis.Redis(port=port).llen(queue) == 2
+            # past PLAN_REQUEUE_AFTER_S (5 s) with their messages still in Redis: not published a second time
+            time.sleep(7)
+            assert redis.Redis(port=port).llen(queue) == 2, "plans whose message is there were published again"
             broker.terminate()      # no persistence: both messages go with it
             broker.wait(10)
             broker = start_redis(port, tmp_path)
@@ -131,3 +134,20 @@ def test_the_pool_process_memory_limit_turns_an_explosion_into_memory_error(tmp_
     done = subprocess.run([sys.executable, "-c", MEMORY_PROBE, "2048"], env=env, cwd=REPO, capture_output=True,
                           text=True, timeout=120)
     assert done.stdout.strip() == "MemoryError", (done.stdout, done.stderr[-2000:])
+
+
+def test_pending_messages_are_read_from_the_filesystem_broker(tmp_path):
+    """The embedded broker's side of storage/pending.py (Redis' is in the restart test above)."""
+    from celery import Celery
+
+    from storage import PLAN_TASK, Settings
+    from storage.pending import pending_plan_ids
+
+    settings = Settings(database_url=f"sqlite:///{tmp_path}/p.sqlite3", broker_url=f"filesystem://{tmp_path}/broker")
+    app = Celery("probe")
+    app.conf.update(settings.celery_config())
+    assert pending_plan_ids(app, settings.plan_queue) == set()
+    app.send_task(PLAN_TASK, args=["plan-a"], task_id="plan-a")
+    app.send_task(PLAN_TASK, args=["plan-b"], task_id="plan-b")
+    assert pending_plan_ids(app, settings.plan_queue) == {"plan-a", "plan-b"}
+    assert pending_plan_ids(app, "another-queue") == set()

@@ -1,0 +1,55 @@
+"""Which plans have a message waiting in the broker: so the sweeper republishes only plans whose
+message is really gone (a Redis restarted without its data), not every plan that waits in a long queue.
+
+Reads the broker's own storage through kombu: for Redis, the queue lists (one per priority step) and
+the hash of delivered but unacknowledged messages; for the filesystem broker, the message files of the
+queue folder. Returns None when it cannot tell (another broker, an error): the sweeper then
+republishes by age alone, and the task ignores the extra message.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+
+log = logging.getLogger("spiral_inspect.sweep")
+
+
+def _task_id(raw) -> str | None:
+    try:
+        message = json.loads(raw)
+        if isinstance(message, list):          # unacked entries: [message, exchange, routing_key]
+            message = message[0]
+        return message["headers"]["id"]
+    except (ValueError, KeyError, TypeError, IndexError):
+        return None
+
+
+def pending_plan_ids(celery_app, queue: str) -> set[str] | None:
+    try:
+        options = celery_app.conf.broker_transport_options or {}
+        if str(celery_app.conf.broker_url).startswith("filesystem"):
+            folder = options.get("data_folder_in")
+            ids = set()
+            for entry in os.scandir(folder):
+                if entry.name.endswith(f".{queue}.msg"):
+                    try:
+                        with open(entry.path, "rb") as fh:
+                            ids.add(_task_id(fh.read()))
+                    except OSError:       # taken by a worker meanwhile
+                        continue
+            return ids - {None}
+        if str(celery_app.conf.broker_url).startswith("redis"):
+            with celery_app.connection_for_write() as conn:
+                channel = conn.default_channel
+                client = channel.client
+                ids = set()
+                for key in {channel._q_for_pri(queue, pri) for pri in channel.priority_steps}:
+                    ids.update(_task_id(raw) for raw in client.lrange(key, 0, -1))
+                ids.update(_task_id(raw) for raw in client.hvals(channel.unacked_key))
+                return ids - {None}
+    except Exception as exc:
+        log.warning("could not list the broker's waiting messages (%s: %s): republishing by age",
+                    exc.__class__.__name__, str(exc)[:200])
+    return None
