@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from functools import lru_cache
+from typing import Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -30,10 +31,28 @@ class Settings(BaseSettings):
     max_triangles: int = Field(1_000_000, gt=0, description="Largest mesh accepted, triangles (caps params.max_triangles).")
     plan_soft_time_limit_s: float = Field(600.0, gt=0, description="Planning time after which a plan fails with time_limit_exceeded.")
     plan_hard_time_limit_s: float = Field(660.0, gt=0, description="Planning time after which the worker process is killed.")
+    plan_memory_limit_mb: int = Field(8192, ge=0, description="Address space a worker's pool process may use, MB "
+                                      "(RLIMIT_AS); past it a plan fails with memory_limit_exceeded. 0: no limit.")
     plan_max_attempts: int = Field(3, ge=1, description="Deliveries of one plan (worker crashes) before it is failed.")
+    plan_lease_s: float = Field(30.0, gt=0, description="A running plan's lease: a worker renews it every third of this; "
+                                "a plan whose lease ran out (its worker died) is requeued by the sweeper.")
+    sweep_interval_s: float = Field(10.0, gt=0, description="How often the API and each worker look for expired leases and "
+                                    "lost messages.")
+    plan_requeue_after_s: float = Field(300.0, gt=0, description="A plan queued this long since its last publish is "
+                                        "published again (its message may have been lost with the broker).")
     progress_interval_s: float = Field(0.5, ge=0, description="Least time between two progress writes of a plan.")
     worker_concurrency: int = Field(1, ge=1, description="Plans one worker process runs at once.")
-    api_keys: str = Field("", description="Comma-separated key=owner pairs; empty: no authentication, owner 'anonymous'.")
+    api_keys: str = Field("", description="Comma-separated key=owner pairs, hashed at start and never stored (keys made "
+                          "with `spiral-inspect keys create` live hashed in the database).")
+    api_auth: Literal["auto", "required", "off"] = Field(
+        "auto", description="auto: a key is needed once any key exists; required: always (set by `serve` on a "
+                            "non-loopback address); off: never (refused on a non-loopback address).")
+    key_cache_s: float = Field(10.0, ge=0, description="How long the API caches a key lookup (a revoked key works "
+                                                       "up to this long).")
+    rate_limit_per_s: float = Field(50.0, ge=0, description="Requests per second per key (per client address without "
+                                                             "keys) to /plans*, in each API process; 0: no limit.")
+    rate_limit_burst: int = Field(200, ge=1, description="Requests a key may send at once before the rate applies.")
+    cors_origins: str = Field("", description="Comma-separated origins allowed by CORS; empty (default): CORS off.")
 
     @field_validator("database_url")
     @classmethod

@@ -7,9 +7,11 @@ import os
 import time
 
 from celery import Celery
-from celery.signals import worker_init, worker_process_init
+from celery.signals import worker_init, worker_process_init, worker_ready, worker_shutdown
 
-from storage import Database, SchemaNotCurrent, get_settings
+from storage import PLAN_TASK, Database, SchemaNotCurrent, get_settings
+from storage.pending import pending_plan_ids
+from storage.sweep import Sweeper
 
 log = logging.getLogger("spiral_inspect.worker")
 
@@ -55,6 +57,21 @@ def _after_fork(**_):
     # connections inherited from the parent must not be shared with it
     if _database is not None:
         _database.engine.dispose(close=False)
+    limit_memory(settings.plan_memory_limit_mb)
+
+
+def limit_memory(megabytes: int) -> None:
+    """Cap this (pool) process's address space: an allocation past it raises MemoryError, which fails
+    the plan with memory_limit_exceeded, instead of the machine running out of memory."""
+    if not megabytes:
+        return
+    import resource
+
+    _, hard = resource.getrlimit(resource.RLIMIT_AS)
+    limit = megabytes * 1024 * 1024
+    if hard != resource.RLIM_INFINITY:
+        limit = min(limit, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
 
 
 def _clean_processed_messages(max_age_s: float = 86400) -> None:
@@ -70,3 +87,48 @@ def _clean_processed_messages(max_age_s: float = 86400) -> None:
                 os.remove(entry.path)
         except OSError:
             pass
+
+
+_sweeper: Sweeper | None = None
+
+
+def renew_leases(hostname: str) -> int:
+    """Extend the lease of every plan this worker's pool is running (called in the main process, which
+    runs no planner code, so a busy child cannot starve it). Returns the plans renewed."""
+    from datetime import timedelta
+
+    from celery.worker import state
+    from sqlalchemy import update
+
+    from storage import PlanRow, utcnow
+
+    ids = [r.id for r in list(state.active_requests) if r.name == PLAN_TASK]
+    if not ids:
+        return 0
+    with database().write() as s:
+        return s.execute(update(PlanRow).where(PlanRow.id.in_(ids), PlanRow.status == "running",
+                                               PlanRow.worker == hostname)
+                         .values(lease_expires_at=utcnow() + timedelta(seconds=settings.plan_lease_s))).rowcount
+
+
+@worker_ready.connect
+def _start_sweeper(sender=None, **_):
+    """The lease heartbeat and the sweeper, in a thread of the worker's main process."""
+    global _sweeper
+    hostname = sender.hostname
+
+    def publish(plan_id: str) -> None:
+        app.send_task(PLAN_TASK, args=[plan_id], task_id=plan_id, retry=True)
+
+    _sweeper = Sweeper(database(), settings, publish, name="worker-sweeper",
+                       extra=lambda: renew_leases(hostname), extra_interval=settings.plan_lease_s / 3,
+                       pending=lambda: pending_plan_ids(app, settings.plan_queue))
+    _sweeper.start()
+    log.info("lease heartbeat every %.1f s and sweeper every %.1f s started for %s",
+             settings.plan_lease_s / 3, settings.sweep_interval_s, hostname)
+
+
+@worker_shutdown.connect
+def _stop_sweeper(**_):
+    if _sweeper is not None:
+        _sweeper.stop()
