@@ -29,6 +29,8 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-
                  "--disable-component-update", "--disable-sync", "--enable-unsafe-swiftshader"]
 # a mesh with gaps: the tank's braced legs hide facets from every safe viewpoint (about 46 of 276)
 GAPPY = ("bscout_elevated_tank.stl", {"view_distance": 3, "safe_distance": 0.5})
+# several seconds of planning (thin braced legs: many detours)
+SLOW = ("osrf_water_tower.stl", {})
 
 
 def colour_share(rgb: np.ndarray) -> tuple[float, float]:
@@ -54,6 +56,10 @@ def gappy_plan(embedded) -> dict:
 
     name, params = GAPPY
     with httpx.Client(base_url=embedded.url, timeout=60) as c:
+        # a slow plan ahead of it in the queue (the stack has one worker), so a page opened at once
+        # finds the gappy plan still queued however fast the planner is
+        ahead = post_mesh(c, mesh_path(SLOW[0]), SLOW[1])
+        assert ahead.status_code == 202, ahead.text
         r = post_mesh(c, mesh_path(name), params)
         assert r.status_code == 202, r.text
         return r.json()
