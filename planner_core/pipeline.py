@@ -247,8 +247,19 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     coverage = float(covered.mean())
     coverage_insp = inspectable_share(covered)
     if coverage_insp < params.coverage_target:
-        warnings.append(f"coverage of inspectable facets {coverage_insp:.4f} is below the target {params.coverage_target:g}: "
-                        f"{int((~covered & inspectable).sum())} facets are not seen from any safe viewpoint")
+        unseen = ~covered & inspectable
+        message = (f"coverage of inspectable facets {coverage_insp:.4f} is below the target {params.coverage_target:g}: "
+                   f"{int(unseen.sum())} facets are not seen from any safe viewpoint")
+        # a facet is seen when all three corners are in one view: one whose corners cannot all lie within
+        # max_range of a single point is never seen, however the viewpoints are placed
+        tri = V[F[unseen]]
+        longest = np.max(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2), axis=1) if len(tri) else np.zeros(0)
+        too_big = int((longest > 2.0 * params.effective_max_range).sum())
+        if too_big:
+            message += (f"; {too_big} of them have an edge longer than twice max_range "
+                        f"({params.effective_max_range:g} m), so no single view holds them: raise view_distance or "
+                        "max_range, or subdivide the mesh")
+        warnings.append(message)
     if ground_facets.any():
         warnings.append(f"{int(ground_facets.sum())} facets rest on the ground (z = {ground_z:g} m) or face it below "
                         f"the lowest flyable altitude ({ground_z + params.safe_distance:g} m): they cannot be seen "

@@ -224,3 +224,12 @@ def test_a_coarse_box_of_twelve_facets_is_planned_covered_and_flown_from_beside_
     takeoff = np.asarray(plan.extras["sorties"][0]["transit_in"][0])
     assert takeoff[2] == pytest.approx(0.0)
     assert np.abs(takeoff[:2]).max() > 2.0 + 1.0, "take-off point under or against the box"
+
+
+def test_facets_too_large_for_one_view_are_named_in_the_warning():
+    """A 40 m box face split in two triangles cannot fit in a 9 m range: the warning says what to change."""
+    box = trimesh.creation.box(extents=[4.0, 4.0, 40.0]).apply_translation([0, 0, 20.0])
+    plan = planner_core.plan(box, {"view_distance": 6.0, "safe_distance": 1.0, "curve_step": 1.0})
+    warning = next(w for w in plan.stats["warnings"] if w.startswith("coverage of inspectable facets"))
+    assert "8 of them have an edge longer than twice max_range" in warning
+    assert "raise view_distance or max_range, or subdivide the mesh" in warning
