@@ -109,11 +109,16 @@ def test_viewpoints_are_d_view_out_along_the_rotating_ray(t_shape):
     assert np.median(ang) == pytest.approx(40.0, abs=2.0)
 
 
-def test_clearance_matches_fcl_and_segments_are_certified():
+@pytest.fixture(scope="module")
+def tower_clearance():
+    """A 40 m tower, its occupancy, a SafetyModel with a 2 m safe distance and the fcl reference."""
     mesh = synthetic.tower(height=40, radius=3)
     V, F, caster, occ, _ = _prep(mesh)
-    safety = SafetyModel(V, F, occ, safe_distance=2.0, ground_z=0.0)
-    ref = FclClearance(mesh)
+    return occ, SafetyModel(V, F, occ, safe_distance=2.0, ground_z=0.0), FclClearance(mesh)
+
+
+def test_clearance_matches_fcl_and_segments_are_certified(tower_clearance):
+    occ, safety, ref = tower_clearance
     rng = np.random.default_rng(3)
     pts = rng.uniform([-12, -12, 3], [12, 12, 45], size=(40, 3))
     pts = pts[~occ.occupied(pts)]
@@ -145,14 +150,11 @@ def test_voxel_bound_never_exceeds_the_fcl_clearance_near_large_facets():
     assert (bound > 0).mean() > 0.5    # and it is not vacuous
 
 
-def test_piece_bound_is_a_lower_bound_and_min_clearance_of_an_orbit_is_cheap():
+def test_piece_bound_is_a_lower_bound_and_min_clearance_of_an_orbit_is_cheap(tower_clearance):
     """SafetyModel.piece_bound never exceeds the true clearance along a piece (fcl, densely sampled),
     and a polygonal orbit at constant clearance is measured to tol without bisecting to tol (the
     1-Lipschitz bound alone needed ~150k exact queries on such a path)."""
-    mesh = synthetic.tower(height=40, radius=3)
-    V, F, caster, occ, _ = _prep(mesh)
-    safety = SafetyModel(V, F, occ, safe_distance=2.0, ground_z=0.0)
-    ref = FclClearance(mesh)
+    occ, safety, ref = tower_clearance
     rng = np.random.default_rng(7)
     a = rng.uniform([-15, -15, 3], [15, 15, 45], size=(60, 3))
     b = a + rng.normal(size=(60, 3)) * rng.uniform(0.5, 12.0, size=(60, 1))
