@@ -52,6 +52,9 @@ class Deployment:
                 conn.execute(f'CREATE DATABASE "{self.db_name}"')
             env = {"DATABASE_URL": f"postgresql://postgres@127.0.0.1:5432/{self.db_name}", "BROKER_URL": REDIS_URL,
                    "PLAN_QUEUE": f"plans-bench-{run}"}
+        # the server's own latency and throughput: every client here shares one address, so the
+        # per-client rate limit (issue 5; bench.load_bench measures it) is off
+        env["RATE_LIMIT_PER_S"] = "0"
         self.stack = ServiceStack(env, workdir / "logs", workers=workers, name=f"{kind}-{run}",
                                   api_workers=api_workers)
 
