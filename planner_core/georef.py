@@ -232,6 +232,8 @@ def doc_ground_z(doc: dict, params: PlanParams) -> float:
 def doc_takeoff(doc: dict, params: PlanParams) -> np.ndarray:
     if params.takeoff is not None:
         return np.asarray(params.takeoff, dtype=np.float64)
+    if doc.get("takeoff") is not None:          # the planner's choice (documents since 2026-12-16)
+        return np.asarray(doc["takeoff"], dtype=np.float64)
     if doc.get("sorties"):
         first = doc["sorties"][0].get("transit_in") or []
         if first:

@@ -28,10 +28,15 @@ def auto_voxel_size(extents: np.ndarray) -> float:
     return float(np.max(extents)) / 96.0
 
 
+def longest_edges(tri: np.ndarray) -> np.ndarray:
+    """(m, 3, 3) triangles -> (m,) the length of each one's longest edge."""
+    return np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
+
+
 def surface_points(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> np.ndarray:
     """Barycentric lattice points on every triangle, no two neighbours farther apart than `spacing`."""
     tri = vertices[faces]
-    edges = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
+    edges = longest_edges(tri)
     n_div = np.clip(np.ceil(edges / spacing), 1, 4096).astype(np.int64)
     out = [tri.reshape(-1, 3)]
     for n in np.unique(n_div):

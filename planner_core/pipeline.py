@@ -11,7 +11,7 @@ import pydantic
 from .coverage import fill_gaps, prune_route
 from .errors import InputError, PlanningFailed
 from .load import LoadedMesh, load_mesh
-from .occupancy import auto_voxel_size, build_occupancy, oriented_facets
+from .occupancy import auto_voxel_size, build_occupancy, longest_edges, oriented_facets
 from .params import PlanParams
 from .raycast import RayCaster
 from .route import DetourPlanner, RouteBuilder, Stop, cheapest_insertion, finalize
@@ -216,12 +216,10 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
 
     # sorties: missions that fit the aircraft, each from and back to the take-off point
     sorties = []
+    takeoff = params.takeoff
+    if takeoff is None and stops:
+        takeoff = clear_takeoff(stops[0].point, ground_z, safety, params, surface.bounds)
     try:
-        takeoff = params.takeoff
-        if takeoff is None and stops:
-            centre = (surface.bounds[0][:2] + surface.bounds[1][:2]) / 2.0
-            reach = float(np.linalg.norm(surface.extents[:2])) + params.view_distance
-            takeoff = clear_takeoff(stops[0].point, ground_z, safety, params, centre, reach)
         sorties = split_sorties([s.point for s in stops], [s.vp for s in stops], params,
                                 make_connect(safety, detours), takeoff=takeoff, ground_z=ground_z)
     except PlanningFailed as exc:
@@ -252,9 +250,7 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
                    f"{int(unseen.sum())} facets are not seen from any safe viewpoint")
         # a facet is seen when all three corners are in one view: one whose corners cannot all lie within
         # max_range of a single point is never seen, however the viewpoints are placed
-        tri = V[F[unseen]]
-        longest = np.max(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2), axis=1) if len(tri) else np.zeros(0)
-        too_big = int((longest > 2.0 * params.effective_max_range).sum())
+        too_big = int((longest_edges(V[F[unseen]]) > 2.0 * params.effective_max_range).sum())
         if too_big:
             message += (f"; {too_big} of them have an edge longer than twice max_range "
                         f"({params.effective_max_range:g} m), so no single view holds them: raise view_distance or "
@@ -293,4 +289,6 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     if loaded.filename:
         mesh_info["filename"] = loaded.filename
     return Plan(params=params.effective(voxel, ground_z), mesh=mesh_info, skeleton=skeleton, viewpoints=final,
-                route=route, stats=stats, facet_covered=covered, extras={"sorties": sorties_json(sorties)})
+                route=route, stats=stats, facet_covered=covered, extras={"sorties": sorties_json(sorties),
+                        # the effective take-off point, so exports agree with the sorties (or stand without them)
+                        "takeoff": None if takeoff is None else np.round(np.asarray(takeoff, float), 6).tolist()})

@@ -16,18 +16,21 @@ from embreex.mesh_construction import TriangleMesh
 _CHUNK = 1 << 20  # rays per Embree call: bounds the float32 temporaries
 _PARALLEL_RAYS = 8192   # batches at least this large are split across threads
 _POOL: ThreadPoolExecutor | None = None
+_THREADS: int | None = None
 
 
 def _threads() -> int:
-    """Ray-casting threads: the cores this process may use (SPIRAL_RAY_THREADS overrides), at most 8."""
-    env = os.environ.get("SPIRAL_RAY_THREADS")
-    if env:
-        return max(1, int(env))
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:
-        cores = os.cpu_count() or 1
-    return max(1, min(8, cores))
+    """Ray-casting threads: the cores this process may use (SPIRAL_RAY_THREADS overrides), at most 8;
+    read once per process (this is asked on every cast)."""
+    global _THREADS
+    if _THREADS is None:
+        env = os.environ.get("SPIRAL_RAY_THREADS")
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:
+            cores = os.cpu_count() or 1
+        _THREADS = max(1, int(env)) if env else max(1, min(8, cores))
+    return _THREADS
 
 
 def _pool() -> ThreadPoolExecutor:

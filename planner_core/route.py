@@ -189,7 +189,6 @@ class DetourPlanner:
         self.cells = cells_long_side
         self.free = None
         self.refined = False
-        self.calls = 0
         self._field = None
         # bounded planning time: past the budget, unreachable viewpoints are dropped, not searched
         self.deadline = None
@@ -268,7 +267,6 @@ class DetourPlanner:
 
     def find(self, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
         """Intermediate waypoints (k, 3) of a safe polyline a -> ... -> b, or None."""
-        self.calls += 1
         if self.searches_left <= 0 or (self.deadline is not None and time.perf_counter() > self.deadline):
             self.budget_exhausted = True
             return None

@@ -169,12 +169,14 @@ def sorties_stats(sorties: list[Sortie]) -> dict:
 
 
 def clear_takeoff(first_point: np.ndarray, ground_z: float, safety, params: PlanParams,
-                  centre_xy: np.ndarray, reach_m: float) -> np.ndarray:
+                  bounds: np.ndarray) -> np.ndarray:
     """The default take-off point: on the ground below the first waypoint, or, where that is under or
-    beside the structure (a first viewpoint above a roof), the nearest place straight out from the
-    structure's centre whose launch point is safe and whose climb to it meets no occupied voxel."""
+    beside the structure (`bounds`, a first viewpoint above a roof), the nearest place straight out from
+    the structure's centre whose launch point is safe and whose climb to it meets no occupied voxel."""
     first = np.asarray(first_point, dtype=np.float64)
-    out = first[:2] - np.asarray(centre_xy, dtype=np.float64)
+    lo, hi = np.asarray(bounds, dtype=np.float64)[:, :2]
+    reach_m = float(np.linalg.norm(hi - lo)) + params.view_distance
+    out = first[:2] - (lo + hi) / 2.0
     n = float(np.linalg.norm(out))
     out = out / n if n > 1e-9 else np.array([1.0, 0.0])
     step = max(safety.safe_distance, 0.5)

@@ -226,6 +226,8 @@ def test_a_coarse_box_of_twelve_facets_is_planned_covered_and_flown_from_beside_
     takeoff = np.asarray(plan.extras["sorties"][0]["transit_in"][0])
     assert takeoff[2] == pytest.approx(0.0)
     assert np.abs(takeoff[:2]).max() > 2.0 + 1.0, "take-off point under or against the box"
+    # the document keeps the choice, for the exports too
+    assert plan.to_json()["takeoff"] == pytest.approx(takeoff.tolist())
 
 
 def test_facets_too_large_for_one_view_are_named_in_the_warning():
