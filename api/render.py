@@ -92,8 +92,8 @@ class Canvas:
         py = y0[t] + np.arange(len(t)) - np.repeat(np.cumsum(n) - n, n)
         cy = py + 0.5
         # the x range where the row's centre line is inside: intersect with each of the three edges
-        lo = np.full(len(t), -np.inf)
-        hi = np.full(len(t), np.inf)
+        lo = np.full(len(t), np.inf)      # empty until an edge crosses the row
+        hi = np.full(len(t), -np.inf)
         for i, j in ((0, 1), (1, 2), (2, 0)):
             p, q = s[t, i], s[t, j]
             dy = q[:, 1] - p[:, 1]
@@ -103,9 +103,9 @@ class Canvas:
             # a flat edge on the row contributes its two ends
             xa = np.where(flat, np.minimum(p[:, 0], q[:, 0]), x)
             xb = np.where(flat, np.maximum(p[:, 0], q[:, 0]), x)
-            lo = np.where(crosses, np.minimum(np.where(np.isinf(lo), xa, lo), xa), lo)
-            hi = np.where(crosses, np.maximum(np.where(np.isinf(hi), xb, hi), xb), hi)
-        valid = np.isfinite(lo) & np.isfinite(hi)
+            lo = np.where(crosses, np.minimum(lo, xa), lo)
+            hi = np.where(crosses, np.maximum(hi, xb), hi)
+        valid = lo <= hi
         # pixel centres x + 0.5 within [lo, hi] (a hair wider, so shared edges leave no gaps)
         x0 = np.clip(np.ceil(lo - 0.5 - 1e-6), 0, self.w).astype(np.int64)
         x1 = np.clip(np.floor(hi - 0.5 + 1e-6) + 1, 0, self.w).astype(np.int64)
