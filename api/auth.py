@@ -53,8 +53,8 @@ class Keys:
             self._any = (now + self.ttl, active_key_count(self.db()) > 0)
         return self._any[1]
 
-    def resolve(self, key: str) -> tuple[str, bool] | None:
-        d = digest(key)
+    def resolve(self, d: str) -> tuple[str, bool] | None:
+        """(owner, admin) of the key with SHA-256 `d`, else None."""
         if d in self.env:
             return self.env[d], False
         now = time.monotonic()
@@ -101,11 +101,12 @@ def make_caller_dependency(settings: Settings, keys: Keys, limiter: RateLimiter)
             auth = request.headers.get("authorization", "")
             if not key and auth.lower().startswith("bearer "):
                 key = auth[7:].strip()
-            found = keys.resolve(key) if key else None
+            d = digest(key) if key else None      # hashed once: the lookup and the rate-limit bucket share it
+            found = keys.resolve(d) if d else None
             if found is None:
                 raise ApiError(401, "unauthorized", "send a valid API key (Authorization: Bearer <key> or X-API-Key)",
                                headers={"WWW-Authenticate": "Bearer"})
-            who = Caller(owner=found[0], admin=found[1], bucket="key:" + digest(key)[:16])
+            who = Caller(owner=found[0], admin=found[1], bucket="key:" + d[:16])
         else:
             who = Caller(owner=ANONYMOUS, bucket="ip:" + (request.client.host if request.client else "?"))
         wait = limiter.take(who.bucket)
