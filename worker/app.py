@@ -5,11 +5,12 @@ from __future__ import annotations
 import logging
 import os
 import time
+from datetime import datetime, timedelta
 
 from celery import Celery
 from celery.signals import worker_init, worker_process_init, worker_ready, worker_shutdown
 
-from storage import PLAN_TASK, Database, SchemaNotCurrent, get_settings
+from storage import PLAN_TASK, Database, SchemaNotCurrent, get_settings, utcnow
 from storage.pending import pending_plan_ids
 from storage.sweep import Sweeper
 
@@ -92,15 +93,18 @@ def _clean_processed_messages(max_age_s: float = 86400) -> None:
 _sweeper: Sweeper | None = None
 
 
+def lease_until() -> datetime:
+    """The end of a lease taken or renewed now."""
+    return utcnow() + timedelta(seconds=settings.plan_lease_s)
+
+
 def renew_leases(hostname: str) -> int:
     """Extend the lease of every plan this worker's pool is running (called in the main process, which
     runs no planner code, so a busy child cannot starve it). Returns the plans renewed."""
-    from datetime import timedelta
-
     from celery.worker import state
     from sqlalchemy import update
 
-    from storage import PlanRow, utcnow
+    from storage import PlanRow
 
     ids = [r.id for r in list(state.active_requests) if r.name == PLAN_TASK]
     if not ids:
@@ -108,7 +112,7 @@ def renew_leases(hostname: str) -> int:
     with database().write() as s:
         return s.execute(update(PlanRow).where(PlanRow.id.in_(ids), PlanRow.status == "running",
                                                PlanRow.worker == hostname)
-                         .values(lease_expires_at=utcnow() + timedelta(seconds=settings.plan_lease_s))).rowcount
+                         .values(lease_expires_at=lease_until())).rowcount
 
 
 @worker_ready.connect

@@ -12,8 +12,6 @@ import time
 
 from billiard.exceptions import SoftTimeLimitExceeded
 from celery.worker.request import Request
-from datetime import timedelta
-
 from sqlalchemy import delete, select, update
 
 import planner_core
@@ -21,7 +19,7 @@ from planner_core.errors import PlannerError
 from storage import PLAN_TASK, ExportRow, MeshRow, PlanRow, ResultRow, is_transient, pack_facets, utcnow
 from storage.sweep import worker_lost_error
 
-from .app import app, database, settings
+from .app import app, database, lease_until, settings
 
 log = logging.getLogger("spiral_inspect.worker")
 
@@ -30,10 +28,6 @@ MAX_DB_RETRIES = 4
 
 class PlanGone(Exception):
     """The plan was deleted or canceled while the worker had it, or its lease went to another worker."""
-
-
-def lease_until():
-    return utcnow() + timedelta(seconds=settings.plan_lease_s)
 
 
 def error_doc(code: str, message: str, **details) -> dict:
