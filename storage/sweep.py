@@ -69,7 +69,8 @@ def sweep(db, settings: Settings, publish: Callable[[str], None],
         else:
             log.warning("plan %s: lease of worker %s expired: requeued (attempt %d of %d)", row.id, row.worker,
                         row.attempts + 1, settings.plan_max_attempts)
-            out["requeued"].append(row.id) if _publish(db, publish, row.id) else None
+            if _publish(db, publish, row.id):
+                out["requeued"].append(row.id)
 
     # queued plans whose message may be lost
     old = now - timedelta(seconds=settings.plan_requeue_after_s)
