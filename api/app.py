@@ -123,7 +123,7 @@ def plan_resource(plan: PlanRow, mesh: MeshRow, stats: dict | None, formats: lis
         "params": plan.params,
         "mesh": {"filename": mesh.filename, "bytes": mesh.size_bytes, "sha256": mesh.sha256,
                  "triangles": mesh.triangles},
-        "stats": stats if plan.status == "succeeded" else None,
+        "stats": stats if done else None,
         "error": plan.error if plan.status == "failed" else None,
         "links": {"self": base, "plan": f"{base}/plan", "view": f"{base}/view", "preview": f"{base}/preview.png",
                   "mesh": f"{base}/mesh.bin",
