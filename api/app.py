@@ -20,7 +20,7 @@ from sqlalchemy.exc import IntegrityError
 
 from planner_core import SCHEMA, InputError, MeshError, PlanParams, check_plannable, load_mesh
 from storage import (ANONYMOUS, STATUSES, Database, SchemaNotCurrent, ExportRow, MeshRow, PlanRow, ResultRow, Settings,
-                     get_settings, utcnow)
+                     as_utc, get_settings, utcnow)
 from storage.pending import pending_plan_ids
 from storage.sweep import Sweeper
 
@@ -63,9 +63,7 @@ def software_version() -> str:
 def iso(dt: datetime | None) -> str | None:
     if dt is None:
         return None
-    if dt.tzinfo is None:      # SQLite hands back naive datetimes; they are stored in UTC
-        dt = dt.replace(tzinfo=timezone.utc)
-    return dt.astimezone(timezone.utc).isoformat().replace("+00:00", "Z")
+    return as_utc(dt).astimezone(timezone.utc).isoformat().replace("+00:00", "Z")
 
 
 def encode_cursor(created_at_iso: str, plan_id: str) -> str:

@@ -28,6 +28,11 @@ def utcnow() -> datetime:
     return datetime.now(timezone.utc)
 
 
+def as_utc(dt: datetime) -> datetime:
+    """A stored datetime as an aware UTC one: SQLite hands back naive datetimes (they are stored in UTC)."""
+    return dt.replace(tzinfo=timezone.utc) if dt.tzinfo is None else dt
+
+
 class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING)
 

@@ -16,7 +16,7 @@ from sqlalchemy import delete, select, update
 
 import planner_core
 from planner_core.errors import PlannerError
-from storage import PLAN_TASK, ExportRow, MeshRow, PlanRow, ResultRow, is_transient, pack_facets, utcnow
+from storage import PLAN_TASK, ExportRow, MeshRow, PlanRow, ResultRow, as_utc, is_transient, pack_facets, utcnow
 from storage.sweep import worker_lost_error
 
 from .app import app, database, lease_until, settings
@@ -144,9 +144,7 @@ def _run(plan_id: str, worker: str, retry: bool = False) -> str:
             log.info("plan %s is already %s: a repeated message, nothing to do", plan_id, row.status)
             return "duplicate"
         now = utcnow()
-        lease = row.lease_expires_at
-        if lease is not None and lease.tzinfo is None:      # SQLite hands back naive UTC
-            lease = lease.replace(tzinfo=now.tzinfo)
+        lease = as_utc(row.lease_expires_at) if row.lease_expires_at is not None else None
         if row.status == "running" and row.worker != worker and lease is not None and lease > now:
             log.info("plan %s is running on %s (lease until %s): a repeated message, nothing to do",
                      plan_id, row.worker, lease.isoformat())
