@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from celery import Celery
 
-from storage import PLAN_TASK, Settings
+from storage import Settings
+from storage.pending import publish_plan
 
 
 class PlanQueue:
@@ -14,7 +15,7 @@ class PlanQueue:
 
     def enqueue(self, plan_id: str) -> None:
         """Publish the plan task (task id = plan id). Raises when the broker is unreachable."""
-        self.celery.send_task(PLAN_TASK, args=[plan_id], task_id=plan_id, retry=True)
+        publish_plan(self.celery, plan_id)
 
     def ping(self, timeout: float = 2.0) -> None:
         """Raise unless the broker accepts a connection."""

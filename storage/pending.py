@@ -13,7 +13,15 @@ import json
 import logging
 import os
 
+from .settings import PLAN_TASK
+
 log = logging.getLogger("spiral_inspect.sweep")
+
+
+def publish_plan(celery_app, plan_id: str) -> None:
+    """Publish the plan task (task id = plan id, which pending_plan_ids reads back). Raises when the
+    broker is unreachable. The API's queue and the worker's sweeper both publish through this."""
+    celery_app.send_task(PLAN_TASK, args=[plan_id], task_id=plan_id, retry=True)
 
 
 def _task_id(raw) -> str | None:

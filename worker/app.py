@@ -11,7 +11,7 @@ from celery import Celery
 from celery.signals import worker_init, worker_process_init, worker_ready, worker_shutdown
 
 from storage import PLAN_TASK, Database, SchemaNotCurrent, get_settings, utcnow
-from storage.pending import pending_plan_ids
+from storage.pending import pending_plan_ids, publish_plan
 from storage.sweep import Sweeper
 
 log = logging.getLogger("spiral_inspect.worker")
@@ -121,10 +121,7 @@ def _start_sweeper(sender=None, **_):
     global _sweeper
     hostname = sender.hostname
 
-    def publish(plan_id: str) -> None:
-        app.send_task(PLAN_TASK, args=[plan_id], task_id=plan_id, retry=True)
-
-    _sweeper = Sweeper(database(), settings, publish, name="worker-sweeper",
+    _sweeper = Sweeper(database(), settings, lambda plan_id: publish_plan(app, plan_id), name="worker-sweeper",
                        extra=lambda: renew_leases(hostname), extra_interval=settings.plan_lease_s / 3,
                        pending=lambda: pending_plan_ids(app, settings.plan_queue))
     _sweeper.start()
