@@ -5,12 +5,13 @@ from __future__ import annotations
 import logging
 import os
 import time
+from datetime import datetime, timedelta
 
 from celery import Celery
 from celery.signals import worker_init, worker_process_init, worker_ready, worker_shutdown
 
-from storage import PLAN_TASK, Database, SchemaNotCurrent, get_settings
-from storage.pending import pending_plan_ids
+from storage import PLAN_TASK, Database, SchemaNotCurrent, get_settings, utcnow
+from storage.pending import pending_plan_ids, publish_plan
 from storage.sweep import Sweeper
 
 log = logging.getLogger("spiral_inspect.worker")
@@ -92,15 +93,18 @@ def _clean_processed_messages(max_age_s: float = 86400) -> None:
 _sweeper: Sweeper | None = None
 
 
+def lease_until() -> datetime:
+    """The end of a lease taken or renewed now."""
+    return utcnow() + timedelta(seconds=settings.plan_lease_s)
+
+
 def renew_leases(hostname: str) -> int:
     """Extend the lease of every plan this worker's pool is running (called in the main process, which
     runs no planner code, so a busy child cannot starve it). Returns the plans renewed."""
-    from datetime import timedelta
-
     from celery.worker import state
     from sqlalchemy import update
 
-    from storage import PlanRow, utcnow
+    from storage import PlanRow
 
     ids = [r.id for r in list(state.active_requests) if r.name == PLAN_TASK]
     if not ids:
@@ -108,7 +112,7 @@ def renew_leases(hostname: str) -> int:
     with database().write() as s:
         return s.execute(update(PlanRow).where(PlanRow.id.in_(ids), PlanRow.status == "running",
                                                PlanRow.worker == hostname)
-                         .values(lease_expires_at=utcnow() + timedelta(seconds=settings.plan_lease_s))).rowcount
+                         .values(lease_expires_at=lease_until())).rowcount
 
 
 @worker_ready.connect
@@ -117,10 +121,7 @@ def _start_sweeper(sender=None, **_):
     global _sweeper
     hostname = sender.hostname
 
-    def publish(plan_id: str) -> None:
-        app.send_task(PLAN_TASK, args=[plan_id], task_id=plan_id, retry=True)
-
-    _sweeper = Sweeper(database(), settings, publish, name="worker-sweeper",
+    _sweeper = Sweeper(database(), settings, lambda plan_id: publish_plan(app, plan_id), name="worker-sweeper",
                        extra=lambda: renew_leases(hostname), extra_interval=settings.plan_lease_s / 3,
                        pending=lambda: pending_plan_ids(app, settings.plan_queue))
     _sweeper.start()
