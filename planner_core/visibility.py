@@ -4,6 +4,10 @@ A facet is visible from a viewpoint when all three of its vertices lie inside th
 (half-angle fov/2 about the view direction, at most max_range away) and the segment from the
 viewpoint to each vertex is unoccluded. Visibility is computed per vertex (each vertex ray is cast
 once however many facets share it) and kept sparse: one sorted facet-index array per viewpoint.
+
+The rays of many viewpoints go to Embree in one batch (so even a small mesh fills the cores), and
+each viewpoint's rays are in Morton order of their target vertices (coherent rays traverse the
+same BVH nodes one after another).
 """
 
 from __future__ import annotations
@@ -12,6 +16,24 @@ import numpy as np
 from scipy import sparse
 
 from .raycast import RayCaster
+
+RAYS_PER_BATCH = 1 << 21   # bounds one batch's temporaries (about 100 bytes a ray)
+_MORTON_BITS = 10          # per axis: 1024 cells on the model's longest side
+
+
+def morton_order(points: np.ndarray) -> np.ndarray:
+    """Indices that sort `points` along a Z-order (Morton) curve over their bounding box."""
+    lo = points.min(axis=0)
+    span = float(np.max(points.max(axis=0) - lo)) or 1.0
+    q = np.clip(((points - lo) / span * ((1 << _MORTON_BITS) - 1)).astype(np.int64), 0, (1 << _MORTON_BITS) - 1)
+
+    def spread(x):  # insert two zero bits between the bits of a 10-bit integer
+        x = (x | (x << 16)) & 0x030000FF
+        x = (x | (x << 8)) & 0x0300F00F
+        x = (x | (x << 4)) & 0x030C30C3
+        return (x | (x << 2)) & 0x09249249
+
+    return np.argsort(spread(q[:, 0]) | (spread(q[:, 1]) << 1) | (spread(q[:, 2]) << 2), kind="stable")
 
 
 class VisibilityModel:
@@ -22,10 +44,13 @@ class VisibilityModel:
         self.cos_half = float(np.cos(np.radians(fov_deg) / 2.0))
         self.max_range = float(max_range)
         n_f, n_v = len(self.faces), len(self.vertices)
-        # facet x vertex incidence: a facet is seen when its row sums to 3 over seen vertices
-        self.incidence = sparse.csr_matrix(
-            (np.ones(3 * n_f, dtype=np.int8), (np.repeat(np.arange(n_f), 3), self.faces.ravel())), shape=(n_f, n_v))
-        self.incidence_t = self.incidence.T.tocsr()
+        # vertex x facet incidence: a facet is seen when its column sums to 3 over seen vertices
+        self.incidence_t = sparse.csr_matrix(
+            (np.ones(3 * n_f, dtype=np.int8), (self.faces.ravel(), np.repeat(np.arange(n_f), 3))), shape=(n_v, n_f))
+        # vertices in Morton order (and each vertex's rank in it)
+        self.order = morton_order(self.vertices) if n_v else np.zeros(0, np.int64)
+        self.rank = np.empty(n_v, np.int64)
+        self.rank[self.order] = np.arange(n_v)
         # rays stop this far short of the vertex so its own facets do not occlude it
         self.end_margin = 1e-5 * caster.extent
         self.rays_cast = 0
@@ -34,39 +59,55 @@ class VisibilityModel:
     def n_facets(self) -> int:
         return len(self.faces)
 
-    def visible_vertices(self, position: np.ndarray, direction: np.ndarray, only: np.ndarray | None = None) -> np.ndarray:
-        """Indices of the vertices seen from `position` looking along `direction` (among `only`, a
-        sorted index array, when given)."""
-        verts = self.vertices if only is None else self.vertices[only]
-        rel = verts - position
+    def _in_cone(self, ids: np.ndarray, pts: np.ndarray, position: np.ndarray, direction: np.ndarray) -> np.ndarray:
+        rel = pts - position
         dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
         along = rel @ direction
-        cand = np.nonzero((dist <= self.max_range) & (along >= self.cos_half * dist) & (dist > 0))[0]
-        if only is not None:
-            cand = only[cand]
-        if len(cand) == 0:
-            return cand
-        self.rays_cast += len(cand)
-        occ = self.caster.occluded(np.broadcast_to(position, (len(cand), 3)), self.vertices[cand], self.end_margin)
-        return cand[~occ]
+        return ids[(dist <= self.max_range) & (along >= self.cos_half * dist) & (dist > 0)]
 
     def visible_facets(self, positions: np.ndarray, directions: np.ndarray,
                        among: np.ndarray | None = None) -> list[np.ndarray]:
         """One sorted array of facet indices per viewpoint; with `among` (facet indices), only those of
         these facets that are seen (rays are cast to their vertices only)."""
-        only = None if among is None else np.unique(self.faces[among].ravel())
+        positions = np.atleast_2d(np.asarray(positions, dtype=np.float64))
+        directions = np.atleast_2d(np.asarray(directions, dtype=np.float64))
+        if among is None:
+            ids, keep = self.order, None
+        else:
+            among = np.asarray(among, dtype=np.int64)
+            only = np.unique(self.faces[among].ravel())
+            ids = only[np.argsort(self.rank[only])]
+            keep = np.zeros(self.n_facets, bool)
+            keep[among] = True
+        pts = self.vertices[ids]
+        out: list[np.ndarray] = []
+        batch: list[np.ndarray] = []
+        start, queued = 0, 0
+        for i in range(len(positions)):
+            cand = self._in_cone(ids, pts, positions[i], directions[i])
+            batch.append(cand)
+            queued += len(cand)
+            if queued >= RAYS_PER_BATCH or i == len(positions) - 1:
+                out += self._seen_facets(positions[start:i + 1], batch, keep)
+                start, batch, queued = i + 1, [], 0
+        return out
+
+    def _seen_facets(self, positions: np.ndarray, cands: list[np.ndarray], keep: np.ndarray | None) -> list[np.ndarray]:
+        """Cast one batch of vertex rays and turn each viewpoint's unoccluded vertices into facets."""
+        counts = np.array([len(c) for c in cands], dtype=np.int64)
+        targets = np.concatenate(cands) if counts.sum() else np.zeros(0, np.int64)
+        self.rays_cast += len(targets)
+        origins = np.repeat(positions, counts, axis=0)
+        occ = self.caster.occluded(origins, self.vertices[targets], self.end_margin)
+        rows = np.repeat(np.arange(len(cands)), counts)[~occ]
+        seen_v = sparse.csr_matrix((np.ones(len(rows), np.int8), (rows, targets[~occ])),
+                                   shape=(len(cands), len(self.vertices)))
+        per_facet = (seen_v @ self.incidence_t).tocsr()   # seen corners of each facet, per viewpoint
         out = []
-        for p, d in zip(np.atleast_2d(positions), np.atleast_2d(directions)):
-            seen_v = self.visible_vertices(p, d, only)
-            if len(seen_v) == 0:
-                out.append(np.zeros(0, dtype=np.int64))
-                continue
-            mask = np.zeros(len(self.vertices), dtype=np.int8)
-            mask[seen_v] = 1
-            if among is None:
-                out.append(np.nonzero(self.incidence @ mask == 3)[0])
-            else:
-                out.append(np.sort(among[mask[self.faces[among]].sum(axis=1) == 3]))
+        for r in range(len(cands)):
+            lo, hi = per_facet.indptr[r], per_facet.indptr[r + 1]
+            f = np.sort(per_facet.indices[lo:hi][per_facet.data[lo:hi] == 3]).astype(np.int64)
+            out.append(f if keep is None else f[keep[f]])
         return out
 
 
