@@ -38,7 +38,9 @@ def surface_points(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> n
     tri = vertices[faces]
     edges = longest_edges(tri)
     n_div = np.clip(np.ceil(edges / spacing), 1, 4096).astype(np.int64)
-    out = [tri.reshape(-1, 3)]
+    used = np.zeros(len(vertices), bool)
+    used[faces.ravel()] = True
+    out = [vertices[used]]   # the corners, once per vertex however many triangles share it
     for n in np.unique(n_div):
         if n == 1:
             continue

@@ -14,7 +14,7 @@ import trimesh
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from .occupancy import PAD_VOXELS, SHELL_SAMPLES_PER_VOXEL
+from .occupancy import PAD_VOXELS, SHELL_SAMPLES_PER_VOXEL, longest_edges
 
 from .types import Occupancy, Viewpoints
 
@@ -28,11 +28,17 @@ class SafetyModel:
         # four voxels: splitting finer only multiplies the triangles (measured: the same clearances,
         # the model built 5-10x faster on 20k-triangle meshes) while the ball queries stay small
         max_edge = max(4.0 * occupancy.voxel, 1e-3)
-        v, f = trimesh.remesh.subdivide_to_size(vertices, faces, max_edge=max_edge, max_iter=24)
-        self.triangles = np.asarray(v, dtype=np.float64)[np.asarray(f)]
-        centres = self.triangles.mean(axis=1)
-        self.tri_radius = float(np.max(np.linalg.norm(self.triangles - centres[:, None], axis=2)))
-        self.tree = cKDTree(centres)
+        triangles = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+        if len(triangles) and longest_edges(triangles).max() > max_edge:
+            # (dense meshes skip this: trimesh's pass costs about a second at 500k triangles even when it splits none)
+            v, f = trimesh.remesh.subdivide_to_size(vertices, faces, max_edge=max_edge, max_iter=24)
+            triangles = np.asarray(v, dtype=np.float64)[np.asarray(f)]
+        self.triangles = triangles
+        centres = (triangles[:, 0] + triangles[:, 1] + triangles[:, 2]) / 3.0
+        rel = triangles - centres[:, None]
+        self.tri_radius = float(np.sqrt(np.einsum("ijk,ijk->ij", rel, rel).max()))
+        # unbalanced, uncompacted: builds 2-3x faster and queries as fast for these ball queries
+        self.tree = cKDTree(centres, balanced_tree=False, compact_nodes=False)
         self.queries = 0  # exact distance evaluations, for the benchmark
         # voxel distance transform: the surface lies in the solid voxels, so a point's clearance is
         # at least the distance from its voxel centre to the nearest solid voxel centre less the slack below
