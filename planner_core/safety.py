@@ -159,7 +159,8 @@ class SafetyModel:
             h = np.linalg.norm(pb - pa, axis=1)
             bad = (da < safe) | (db < safe)
             ok[owner[bad]] = False
-            certified = (da + db - h) / 2.0 >= safe - tol
+            # the ball-union bound: along a wall it certifies with far fewer bisections than (da + db - h) / 2
+            certified = self.piece_bound(da, db, h) >= safe - tol
             live = ~bad & ~certified & ok[owner]
             if not live.any():
                 break
