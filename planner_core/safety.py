@@ -9,6 +9,8 @@ point is closer than (d1 + d2 - h) / 2. Nothing is flown inside the occupancy or
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import trimesh
 from scipy import ndimage
@@ -17,6 +19,9 @@ from scipy.spatial import cKDTree
 from .occupancy import PAD_VOXELS, SHELL_SAMPLES_PER_VOXEL, longest_edges
 
 from .types import Occupancy, Viewpoints
+
+# triangle radius quantiles that split the distance index into size classes
+RADIUS_CLASS_QUANTILES = (0.5, 0.9, 0.99)
 
 
 class SafetyModel:
@@ -36,9 +41,20 @@ class SafetyModel:
         self.triangles = triangles
         centres = (triangles[:, 0] + triangles[:, 1] + triangles[:, 2]) / 3.0
         rel = triangles - centres[:, None]
-        self.tri_radius = float(np.sqrt(np.einsum("ijk,ijk->ij", rel, rel).max()))
-        # unbalanced, uncompacted: builds 2-3x faster and queries as fast for these ball queries
-        self.tree = cKDTree(centres, balanced_tree=False, compact_nodes=False)
+        self.centres = centres
+        self.radii = np.sqrt(np.einsum("ijk,ijk->ij", rel, rel).max(axis=1))   # per triangle, about its centre
+        self.tri_radius = float(self.radii.max()) if len(self.radii) else 0.0
+        # one k-d tree of centres per size class: a ball query must reach out by the largest radius of
+        # its class, and a few large triangles would otherwise widen every query over the small ones
+        cuts = np.quantile(self.radii, RADIUS_CLASS_QUANTILES) if len(self.radii) else []
+        size_class = np.searchsorted(cuts, self.radii, side="left")
+        self._classes = []
+        for k in range(len(RADIUS_CLASS_QUANTILES) + 1):
+            ids = np.nonzero(size_class == k)[0]
+            if len(ids):
+                # unbalanced, uncompacted: builds 2-3x faster and queries as fast for these ball queries
+                self._classes.append((cKDTree(centres[ids], balanced_tree=False, compact_nodes=False), ids,
+                                      float(self.radii[ids].max())))
         self.queries = 0  # exact distance evaluations, for the benchmark
         # voxel distance transform: the surface lies in the solid voxels, so a point's clearance is
         # at least the distance from its voxel centre to the nearest solid voxel centre less the slack below
@@ -70,9 +86,11 @@ class SafetyModel:
     def distance(self, points: np.ndarray, cap: float) -> np.ndarray:
         """Exact distance to the surface, but values at or beyond `cap` come back as `cap`.
 
-        The triangle of the nearest centre is at most that centre's distance c away, and a triangle
-        whose centre is farther than c + R (R the largest triangle radius) cannot be nearer: so only
-        the centres within c + R are measured, all points in one vectorised pass.
+        The distance is at most u, the least of the cap and the distances to the triangles of the
+        nearest centres; a triangle whose centre is farther than u + r (r its radius about the centre)
+        cannot be nearer.
+        Each size class's k-d tree is asked for the centres within u + its largest radius, those are
+        filtered by their own radius, and the rest measured exactly, all points in one vectorised pass.
         """
         points = np.atleast_2d(np.asarray(points, dtype=np.float64))
         out = np.full(len(points), float(cap))
@@ -82,16 +100,31 @@ class SafetyModel:
         self.queries += len(todo)
         if len(todo) == 0:
             return out
-        c = np.full(len(points), np.inf)
-        c[todo], _ = self.tree.query(points[todo], k=1, distance_upper_bound=cap + self.tri_radius)
-        near = np.nonzero(np.isfinite(c))[0]
-        if len(near) == 0:
+        pts = points[todo]
+        # the distance is at most that to the triangle of each class's nearest centre: measured first,
+        # it bounds the ball queries below tightly (the centre's own distance can be a radius more)
+        upper = np.full(len(todo), float(cap))
+        for tree, ids, r_max in self._classes:
+            c, j = tree.query(pts, k=1, distance_upper_bound=cap + r_max)
+            hit = np.nonzero(np.isfinite(c))[0]
+            if len(hit):
+                t = ids[j[hit]]
+                d = np.linalg.norm(trimesh.triangles.closest_point(self.triangles[t], pts[hit]) - pts[hit], axis=1)
+                upper[hit] = np.minimum(upper[hit], d)
+        pairs_p, pairs_t = [], []
+        for tree, ids, r_max in self._classes:
+            lists = tree.query_ball_point(pts, r=upper + r_max + 1e-9, return_sorted=False)
+            counts = np.fromiter(map(len, lists), dtype=np.int64, count=len(lists))
+            p_loc = np.repeat(np.arange(len(todo)), counts)
+            t = ids[np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64, count=int(counts.sum()))]
+            # a triangle whose centre is farther than the bound plus its own radius cannot be nearer
+            rel = self.centres[t] - pts[p_loc]
+            maybe = np.sqrt(np.einsum("ij,ij->i", rel, rel)) - self.radii[t] <= upper[p_loc] + 1e-9
+            pairs_p.append(todo[p_loc[maybe]])
+            pairs_t.append(t[maybe])
+        if not pairs_p:
             return out
-        radius = np.minimum(c[near], cap) + self.tri_radius + 1e-9
-        lists = self.tree.query_ball_point(points[near], r=radius, return_sorted=False)
-        counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
-        pidx = np.repeat(near, counts)
-        tidx = np.fromiter((t for x in lists for t in x), dtype=np.int64, count=int(counts.sum()))
+        pidx, tidx = np.concatenate(pairs_p), np.concatenate(pairs_t)
         for s in range(0, len(pidx), 1_000_000):
             p, t = pidx[s:s + 1_000_000], tidx[s:s + 1_000_000]
             d = np.linalg.norm(trimesh.triangles.closest_point(self.triangles[t], points[p]) - points[p], axis=1)
