@@ -61,9 +61,13 @@ class VisibilityModel:
 
     def _in_cone(self, ids: np.ndarray, pts: np.ndarray, position: np.ndarray, direction: np.ndarray) -> np.ndarray:
         rel = pts - position
-        dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+        dist2 = np.einsum("ij,ij->i", rel, rel)
         along = rel @ direction
-        return ids[(dist <= self.max_range) & (along >= self.cos_half * dist) & (dist > 0)]
+        if self.cos_half >= 0.0:   # fov up to 180 degrees: compare squares, no square roots
+            inside = (along >= 0.0) & (along * along >= self.cos_half * self.cos_half * dist2)
+        else:
+            inside = along >= self.cos_half * np.sqrt(dist2)
+        return ids[inside & (dist2 <= self.max_range * self.max_range) & (dist2 > 0)]
 
     def visible_facets(self, positions: np.ndarray, directions: np.ndarray,
                        among: np.ndarray | None = None) -> list[np.ndarray]:
