@@ -17,14 +17,16 @@ from .errors import PlanningFailed
 from .types import Occupancy, Skeleton
 
 
+# 4-connected within a horizontal slice, nothing across slices
+_SLICE_STRUCTURE = np.zeros((3, 3, 3), bool)
+_SLICE_STRUCTURE[:, :, 1] = ndimage.generate_binary_structure(2, 1)
+
+
 def skeleton_solid(occ: Occupancy) -> np.ndarray:
     """The occupancy with every horizontal slice's enclosed holes filled: a tube's hollow (a cooling
-    tower, a chimney) belongs to the structure for the skeleton, so its curve runs up the axis."""
-    solid = occ.solid.copy()
-    for k in range(solid.shape[2]):
-        if solid[:, :, k].any():
-            solid[:, :, k] = ndimage.binary_fill_holes(solid[:, :, k])
-    return solid
+    tower, a chimney) belongs to the structure for the skeleton, so its curve runs up the axis.
+    (One 3-D fill whose structure never crosses slices: the same as a fill per slice, in one call.)"""
+    return ndimage.binary_fill_holes(occ.solid, structure=_SLICE_STRUCTURE)
 
 
 def extract_skeleton(occ: Occupancy, view_distance: float, solid: np.ndarray | None = None) -> Skeleton:
