@@ -20,21 +20,86 @@ from .types import Occupancy, Skeleton
 # 4-connected within a horizontal slice, nothing across slices
 _SLICE_STRUCTURE = np.zeros((3, 3, 3), bool)
 _SLICE_STRUCTURE[:, :, 1] = ndimage.generate_binary_structure(2, 1)
+_SLICE_DISK = ndimage.generate_binary_structure(2, 1)
+# a vertical tube: at least this share of the skeleton solid is filled hollow, and this share of its
+# slices are rings around a hollow (see tube_axis)
+TUBE_MIN_HOLLOW = 0.5
+TUBE_MIN_SLICES = 0.6
 
 
 def skeleton_solid(occ: Occupancy) -> np.ndarray:
     """The occupancy with every horizontal slice's enclosed holes filled: a tube's hollow (a cooling
     tower, a chimney) belongs to the structure for the skeleton, so its curve runs up the axis.
-    (One 3-D fill whose structure never crosses slices: the same as a fill per slice, in one call.)"""
-    return ndimage.binary_fill_holes(occ.solid, structure=_SLICE_STRUCTURE)
+    (One 3-D fill whose structure never crosses slices: the same as a fill per slice, in one call.)
+    Under a tube whose wall stands on legs or arches (a cooling tower's V-legs) the slices are not
+    closed: a slice whose solid lies mostly on the outline of the filled tube slice above it takes
+    that slice's filled section, so the tube reaches the ground as one body."""
+    solid = ndimage.binary_fill_holes(occ.solid, structure=_SLICE_STRUCTURE)
+    holes = solid & ~occ.solid
+    per = solid.sum(axis=(0, 1))
+    for k in range(solid.shape[2] - 2, -1, -1):
+        n_above, n = int(per[k + 1]), int(per[k])
+        if n == 0 or n_above == 0 or n >= 0.5 * n_above:
+            continue
+        if np.count_nonzero(holes[:, :, k + 1]) < 0.25 * n_above:
+            continue
+        above = solid[:, :, k + 1]
+        outline = above & ~ndimage.binary_erosion(above, _SLICE_DISK, iterations=2, border_value=0)
+        near = ndimage.binary_dilation(outline, _SLICE_DISK, iterations=2)
+        sl = solid[:, :, k]
+        if np.count_nonzero(sl & near) < 0.8 * n:
+            continue
+        holes[:, :, k] = above & ~sl
+        solid[:, :, k] = sl | above
+        per[k] = np.count_nonzero(solid[:, :, k])
+    return solid
+
+
+def tube_axis(occ: Occupancy, solid: np.ndarray) -> np.ndarray | None:
+    """A vertical tube (most of the skeleton solid is filled hollow, most slices are one ring around
+    it): its axis, the line of the filled slices' centroids from the lowest slice to the highest.
+    None for anything else. TEASAR on a filled tube as wide as it is tall runs to the rim's corners
+    and around the legs (25 curves in a cooling tower's wall); the spiral wants the one axis."""
+    holes = solid & ~occ.solid
+    n = int(np.count_nonzero(solid))
+    if n == 0 or np.count_nonzero(holes) < TUBE_MIN_HOLLOW * n:
+        return None
+    per = solid.sum(axis=(0, 1))
+    ks = np.nonzero(per)[0]
+    if len(ks) < 3 or np.any(np.diff(ks) != 1):
+        return None
+    tube_k = [int(k) for k in ks if np.count_nonzero(holes[:, :, k]) >= 0.25 * per[k]]
+    if len(tube_k) < TUBE_MIN_SLICES * len(ks):
+        return None
+    cen = []
+    for k in tube_k:
+        lab, m = ndimage.label(solid[:, :, k], structure=np.ones((3, 3), bool))
+        if m > 1:
+            sizes = np.bincount(lab.ravel())[1:]
+            if np.sort(sizes)[-2] > 0.05 * sizes.sum():
+                return None    # two parts of note side by side: not one tube
+            cen.append(np.argwhere(lab == np.argmax(sizes) + 1).mean(axis=0))
+        else:
+            cen.append(np.argwhere(lab > 0).mean(axis=0))
+    cen = np.array(cen)
+    kk = ks.astype(np.float64)
+    # slices that are not tube slices (the rim's top, the feet) keep the nearest tube slice's centre
+    ij = np.column_stack([np.interp(kk, tube_k, cen[:, 0]), np.interp(kk, tube_k, cen[:, 1]), kk])
+    pts = occ.origin + (ij + 0.5) * occ.voxel
+    pts[0, 2] -= 0.499 * occ.voxel       # the ends on the solid's lowest and highest faces
+    pts[-1, 2] += 0.499 * occ.voxel
+    return pts
 
 
 def extract_skeleton(occ: Occupancy, view_distance: float, solid: np.ndarray | None = None) -> Skeleton:
     solid = skeleton_solid(occ) if solid is None else solid
     v = occ.voxel
-    labels, n_labels = ndimage.label(solid, structure=np.ones((3, 3, 3), bool))
-    if n_labels == 0:
+    if not solid.any():
         raise PlanningFailed("the structure has no volume at this voxel size: set a smaller voxel_size", code="no_volume")
+    axis = tube_axis(occ, solid)
+    if axis is not None:
+        return _root_and_orient([_smooth(axis, v)], v)
+    labels, n_labels = ndimage.label(solid, structure=np.ones((3, 3, 3), bool))
     sizes = np.bincount(labels.ravel())
     dust = max(8, int(0.002 * sizes[1:].max()))
     skels = kimimaro.skeletonize(

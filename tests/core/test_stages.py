@@ -237,3 +237,25 @@ def test_facets_too_large_for_one_view_are_named_in_the_warning():
     warning = next(w for w in plan.stats["warnings"] if w.startswith("coverage of inspectable facets"))
     assert "8 of them have an edge longer than twice max_range" in warning
     assert "raise view_distance or max_range, or subdivide the mesh" in warning
+
+
+def _open_thick_tube(height=60.0, r_in=26.0, r_out=29.0, legs=24):
+    """A thick-walled open tube (no top, no bottom) standing on thin legs around its rim, like a
+    cooling tower on V-legs."""
+    wall = trimesh.creation.annulus(r_min=r_in, r_max=r_out, height=height - 8.0, sections=64)
+    wall.apply_translation([0, 0, 8.0 + (height - 8.0) / 2])
+    parts = [wall]
+    for k in range(legs):
+        a = 2 * np.pi * k / legs
+        p = np.array([np.cos(a), np.sin(a), 0.0]) * (r_in + r_out) / 2
+        parts.append(trimesh.creation.cylinder(radius=0.6, segment=[p, p + [0, 0, 8.5]], sections=8))
+    return trimesh.util.concatenate(parts)
+
+
+def test_skeleton_of_an_open_tube_on_legs_is_its_axis():
+    mesh = _open_thick_tube()
+    V, F, caster, occ, sk = _prep(mesh)
+    assert len(sk.curves) == 1
+    c = sk.curves[0]
+    assert c[0][2] < 2.0 and c[-1][2] > 58.0            # ground to rim, through the legs
+    assert np.abs(c[:, :2]).max() < 2.0                 # on the axis, not in the wall
