@@ -21,6 +21,7 @@ from scipy import ndimage
 
 from .safety import SafetyModel
 from .types import Skeleton, Viewpoints
+from .viewpoints import INNER
 
 RETRY_STEP_DEG = 10.0
 # the paper rotates until the entry is safe; here each branch gets at most this many 10-degree turns
@@ -42,10 +43,11 @@ class Stop:
 
 
 def _curve_spirals(vps: Viewpoints, alive: np.ndarray, c: int) -> tuple[list[int], list[int]]:
-    """(outward spiral, return spiral) of curve c: side +1 by increasing sample, side -1 decreasing."""
+    """(outward spiral, return spiral) of curve c: side +1 by increasing sample, side -1 decreasing
+    (a root curve has no side -1; its return spiral is the inner one, side INNER, also decreasing)."""
     idx = np.nonzero(alive & (vps.curve == c))[0]
-    a = idx[vps.side[idx] >= 0]
-    b = idx[vps.side[idx] < 0]
+    a = idx[(vps.side[idx] >= 0) & (vps.side[idx] != INNER)]
+    b = idx[(vps.side[idx] < 0) | (vps.side[idx] == INNER)]
     a = a[np.argsort(vps.sample[a], kind="stable")]
     b = b[np.argsort(-vps.sample[b], kind="stable")]
     return a.tolist(), b.tolist()
@@ -111,7 +113,18 @@ class RouteBuilder:
             stops += [Stop(i, pool.position[i]) for i in a]
             done_curves.add(root)
             end_node = int(sk.curve_nodes[root][1])
+            kids = [k for k in self.children(end_node) if k not in done_curves]
             self._visit_children(end_node, root, stops, vps_getter, done_curves)
+            # a root curve through a hollow: back down along its inner spiral (over the tip when it has
+            # no children, like a branch's bidirectional spiral)
+            pool, alive = vps_getter()
+            _, inner = _curve_spirals(pool, alive, root)
+            if inner:
+                if not kids:
+                    tip = self._connection_point(root)
+                    if tip is not None:
+                        stops.append(Stop(None, tip))
+                stops += [Stop(i, pool.position[i]) for i in inner]
         return stops
 
     def _visit_children(self, node, parent_curve, stops, vps_getter, done):

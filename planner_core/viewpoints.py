@@ -5,6 +5,10 @@ Per curve: resample at d_curve (1-4), central-difference tangents smoothed over 
 from one sample to the next (8), theta_k = theta_start + k d_angle (7), a ray from q_k along r_k to the
 structure's outer surface (the primary curve one side, branch curves both sides: the double spiral),
 viewpoint = hit + r_k d_view (9), looking along -r_k (10).
+
+Beyond the paper: where a single-spiral curve runs through a hollow (the axis of an open tube such as
+a cooling tower or a chimney), the same rays also give an inner spiral: the first surface the ray
+meets (the inner wall), viewed from d_view back along the ray, looking along +r_k (side INNER).
 """
 
 from __future__ import annotations
@@ -13,6 +17,9 @@ import numpy as np
 
 from .raycast import RayCaster
 from .types import Occupancy, Skeleton, Viewpoints
+
+# Viewpoints.side of an inner-spiral viewpoint (outer spirals are +1 and -1, gap fill 0)
+INNER = 2
 
 
 def resample(curve: np.ndarray, step: float, offset: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -114,8 +121,8 @@ def spiral_viewpoints(skeleton: Skeleton, caster: RayCaster, solid_occ: Occupanc
         u, v = transported_basis(t)
         theta = np.radians(start_angle_deg + start_offsets_deg.get(c, 0.0) + k * angle_step_deg)
         r = np.cos(theta)[:, None] * u + np.sin(theta)[:, None] * v
-        sides = [1] if c == skeleton.primary or _is_root_curve(skeleton, c) else [1, -1]
-        for side in sides:
+        single = c == skeleton.primary or _is_root_curve(skeleton, c)
+        for side in ([1] if single else [1, -1]):
             rs = r * side
             th = outer_hits(caster, solid_occ, q, rs)
             ok = np.isfinite(th)
@@ -124,7 +131,26 @@ def spiral_viewpoints(skeleton: Skeleton, caster: RayCaster, solid_occ: Occupanc
             parts.append(Viewpoints(position=pos, direction=-rs[ok], target=hit,
                                     curve=np.full(ok.sum(), c), sample=k[ok].astype(float),
                                     side=np.full(ok.sum(), side)))
+            if single:
+                parts.append(_inner_spiral(caster, solid_occ, q, rs, k, th, view_distance, c))
     return Viewpoints.concat(parts)
+
+
+def _inner_spiral(caster: RayCaster, solid_occ: Occupancy, q, r, k, t_outer, view_distance: float, c: int) -> Viewpoints:
+    """Where the curve point lies in free space (a hollow) and its ray meets a surface (at or before the
+    outer crossing): that first surface seen from d_view back along the ray (the camera toward the
+    hollow's axis)."""
+    free = ~solid_occ.occupied(q)
+    if not free.any():
+        return Viewpoints.empty()
+    t1 = np.full(len(q), np.inf)
+    t1[free] = caster.first_hit(q[free], r[free])
+    # a real inner wall: beyond a couple of voxels (not a surface grazing the curve); a wall thinner
+    # than outer_hits' probes is both the inner and the outer crossing, and its inner face is wanted too
+    ok = free & np.isfinite(t1) & (t1 > 2.0 * solid_occ.voxel) & (t1 <= t_outer)
+    hit = q[ok] + r[ok] * t1[ok, None]
+    return Viewpoints(position=hit - r[ok] * view_distance, direction=r[ok], target=hit,
+                      curve=np.full(ok.sum(), c), sample=k[ok].astype(float), side=np.full(ok.sum(), INNER))
 
 
 def _is_root_curve(skeleton: Skeleton, c: int) -> bool:

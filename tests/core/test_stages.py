@@ -252,10 +252,19 @@ def _open_thick_tube(height=60.0, r_in=26.0, r_out=29.0, legs=24):
     return trimesh.util.concatenate(parts)
 
 
-def test_skeleton_of_an_open_tube_on_legs_is_its_axis():
+def test_skeleton_of_an_open_tube_on_legs_is_its_axis_and_it_gets_an_inner_spiral():
+    from planner_core.viewpoints import INNER
     mesh = _open_thick_tube()
     V, F, caster, occ, sk = _prep(mesh)
     assert len(sk.curves) == 1
     c = sk.curves[0]
     assert c[0][2] < 2.0 and c[-1][2] > 58.0            # ground to rim, through the legs
     assert np.abs(c[:, :2]).max() < 2.0                 # on the axis, not in the wall
+    vps = spiral_viewpoints(sk, caster, occ, 20.0, 2.0, 40.0, 0.0)
+    inner = vps.side == INNER
+    assert inner.sum() > 10 and (~inner).sum() > 10
+    # inner viewpoints sit inside the hollow looking outward at the inner wall, outer ones outside
+    r_in = np.linalg.norm(vps.position[inner][:, :2], axis=1)
+    r_out = np.linalg.norm(vps.position[~inner][:, :2], axis=1)
+    assert r_in.max() < 26.0 and r_out.min() > 29.0
+    assert np.all(np.einsum("ij,ij->i", vps.direction[inner][:, :2], vps.position[inner][:, :2]) > 0)
