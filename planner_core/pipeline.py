@@ -14,7 +14,7 @@ from .load import LoadedMesh, load_mesh
 from .occupancy import auto_voxel_size, build_occupancy, longest_edges, oriented_facets
 from .params import PlanParams
 from .raycast import RayCaster
-from .route import DetourPlanner, RouteBuilder, Stop, cheapest_insertion, finalize
+from .route import DetourPlanner, RouteBuilder, Stop, cheapest_insertion, finalize, untangle
 from .safety import SafetyModel
 from .skeleton import extract_skeleton
 from .sorties import clear_takeoff, make_connect, sorties_json, sorties_stats, split_sorties
@@ -174,6 +174,7 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     if inspectable_share(covered) < params.coverage_target and time.perf_counter() >= deadline:
         warnings.append(f"gap filling stopped at its time budget ({params.gap_fill_time_s:g} s)")
     stops, n_pruned = prune_route(stops, lambda i: pool.seen[i], n_facets, safety)
+    stops, counters["untangle_moves"] = untangle(stops, safety)
     counters["gap_fill_viewpoints"] = len(gap_vps)
     counters["pruned"] = n_pruned
     done("coverage")

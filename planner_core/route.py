@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import dijkstra3d
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from .safety import SafetyModel
 from .types import Skeleton, Viewpoints
@@ -379,3 +380,74 @@ def cheapest_insertion(stops: list[Stop], point: np.ndarray) -> int:
     if min(end_costs) < extra[j]:
         return 0 if end_costs[0] <= end_costs[1] else len(stops)
     return j + 1
+
+
+UNTANGLE_MAX_MOVES = 2000        # 2-opt moves at most (each one shortens the route)
+UNSAFE_EDGE_FACTOR = 2.0         # an uncertified straight edge costs this times its length (its detour is unknown yet)
+UNTANGLE_CANDIDATES = 12         # best-gain moves certified per round
+UNTANGLE_MAX_STOPS = 6000        # past this the n x n edge books (2 x 36 MB) are not kept: the order stays
+UNTANGLE_NEIGHBOURS = 16         # a new edge joins a stop to one of its nearest stops
+UNTANGLE_MAX_ROUNDS = 4000       # rounds at most (each makes a move or certifies new edges)
+
+
+def untangle(stops: list[Stop], safety: SafetyModel) -> tuple[list[Stop], int]:
+    """2-opt on the stop order, beyond the paper: reverse a stretch of the route where that shortens
+    it and both new edges are certified safe as straight segments. The spiral order stays where it is
+    already short (towers, turbines); where the skeleton scatters the spirals (racks of plates, fat
+    bodies with branches) the chords through the body go. New edges are drawn only between near
+    neighbours (as LKH's candidate sets do), so a round costs O(n) and not O(n^2). The first and last
+    stops stay put. Returns (stops, moves made)."""
+    n = len(stops)
+    if n < 4 or n > UNTANGLE_MAX_STOPS:
+        return stops, 0
+    order = np.arange(n)
+    pos = np.arange(n)                 # position of each stop in the order
+    pts = np.array([s.point for s in stops])
+    known = np.zeros((n, n), bool)    # stop pairs whose straight edge has been certified or refused
+    safe = np.zeros((n, n), bool)
+
+    def certify(a: np.ndarray, b: np.ndarray) -> None:
+        todo = ~known[a, b]
+        if todo.any():
+            pa, pb = a[todo], b[todo]
+            ok = safety.segments_clear(pts[pa], pts[pb])
+            known[pa, pb] = known[pb, pa] = True
+            safe[pa, pb] = safe[pb, pa] = ok
+
+    k = min(UNTANGLE_NEIGHBOURS, n - 1)
+    _, nbr = cKDTree(pts).query(pts, k=k + 1)
+    nbr = nbr[:, 1:]
+    moves = 0
+    for _ in range(UNTANGLE_MAX_ROUNDS):
+        if moves >= UNTANGLE_MAX_MOVES:
+            break
+        head, tail = order[:-1], order[1:]
+        certify(head, tail)
+        seg = np.linalg.norm(pts[tail] - pts[head], axis=1)
+        cost = np.where(safe[head, tail], seg, UNSAFE_EDGE_FACTOR * seg)
+        # edge i (positions i, i+1) and edge j, with the stop at j a near neighbour of the stop at i:
+        # replacing them by (i, j) and (i+1, j+1) reverses the stretch between
+        i = np.repeat(np.arange(n - 1), k)
+        j = pos[nbr[head].ravel()]
+        a, b = np.minimum(i, j), np.maximum(i, j)
+        keep = (b < n - 1) & (b - a >= 2)
+        a, b = a[keep], b[keep]
+        s1, s2, t1, t2 = order[a], order[b], order[a + 1], order[b + 1]
+        gain = cost[a] + cost[b] - np.linalg.norm(pts[s1] - pts[s2], axis=1) - np.linalg.norm(pts[t1] - pts[t2], axis=1)
+        refused = (known[s1, s2] & ~safe[s1, s2]) | (known[t1, t2] & ~safe[t1, t2])
+        good = np.nonzero((gain > 1e-6) & ~refused)[0]
+        if len(good) == 0:
+            break
+        best = good[np.argsort(gain[good])[::-1][:UNTANGLE_CANDIDATES]]
+        a, b, s1, s2, t1, t2 = a[best], b[best], s1[best], s2[best], t1[best], t2[best]
+        certify(np.concatenate([s1, t1]), np.concatenate([s2, t2]))
+        # the best safe moves whose stretches do not touch: each one's gain is unchanged by the others
+        taken = np.zeros(n, bool)
+        for x, y, ok in zip(a, b, safe[s1, s2] & safe[t1, t2]):
+            if not ok or taken[x:y + 2].any():
+                continue
+            order[x + 1:y + 1] = order[x + 1:y + 1][::-1]
+            pos[order[x + 1:y + 1]] = np.arange(x + 1, y + 1)
+            taken[x:y + 2] = True
+            moves += 1
+    return [stops[k] for k in order], moves

@@ -268,3 +268,31 @@ def test_skeleton_of_an_open_tube_on_legs_is_its_axis_and_it_gets_an_inner_spira
     r_out = np.linalg.norm(vps.position[~inner][:, :2], axis=1)
     assert r_in.max() < 26.0 and r_out.min() > 29.0
     assert np.all(np.einsum("ij,ij->i", vps.direction[inner][:, :2], vps.position[inner][:, :2]) > 0)
+
+
+def test_untangle_shortens_a_scrambled_orbit_with_certified_edges_only(tower_clearance):
+    """Twelve stops on a 10 m orbit of the tower, in an order whose chords cross the tower: 2-opt
+    must give a shorter route, the same stops, the same first and last, and only edges that keep
+    the safe distance by an independent fcl check (the chords through the tower are never taken)."""
+    from planner_core.route import Stop, untangle
+    occ, safety, ref = tower_clearance
+    ang = np.radians(np.arange(12) * 30.0)
+    ring = np.column_stack([10 * np.cos(ang), 10 * np.sin(ang), np.full(12, 20.0)])
+    scrambled = [0, 6, 1, 7, 2, 8, 3, 9, 4, 10, 5, 11]
+    stops = [Stop(k, ring[k]) for k in scrambled]
+
+    def length(st):
+        p = np.array([s.point for s in st])
+        return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+
+    out, moves = untangle(stops, safety)
+    assert moves > 0 and length(out) < 0.7 * length(stops)
+    assert sorted(s.vp for s in out) == list(range(12))
+    assert out[0].vp == stops[0].vp and out[-1].vp == stops[-1].vp
+    before = {frozenset((a.vp, b.vp)) for a, b in zip(stops, stops[1:])}
+    for a, b in zip(out, out[1:]):
+        if frozenset((a.vp, b.vp)) in before:
+            continue   # kept from the input: untangle only vouches for the edges it makes
+        t = np.linspace(0.0, 1.0, 200)[:, None]
+        samples = a.point + t * (b.point - a.point)
+        assert min(ref.point_distance(p) for p in samples) >= safety.safe_distance - 1e-3
