@@ -1,8 +1,11 @@
 """Stage 6, reaching the coverage target (beyond the paper, which tuned d_curve and d_angle by hand).
 
-Gap filling proposes a viewpoint for uncovered facets, d_view out along the facet normal (either
-side: real meshes are badly wound) looking back at it, keeps the safe ones, and greedily adds the
-candidate that sees the most still-uncovered facets, until the target or the time budget.
+Gap filling searches, for a batch of uncovered facets, where each is in sight: rays cast out of the
+facet's centre over the sphere of directions give the free lines of sight, and safe positions on them
+from which all three corners are seen become candidates (so every candidate sees the facet it was
+made for). The greedy choice adds the candidate that sees the most still-uncovered facets, until the
+target, the round limit or the time budget; facets still unseen are searched again, more densely,
+once every unseen facet has had its search. bench/coverage_ceiling.py measures what is attainable.
 Pruning then drops viewpoints every one of whose facets another kept viewpoint also sees.
 """
 
@@ -17,44 +20,94 @@ from .safety import SafetyModel
 from .types import Viewpoints
 from .visibility import VisibilityModel
 
-BATCH_FACETS = 24
 MAX_ROUNDS = 40   # the deterministic limit; the time budget is a safety valve
-MIN_ROUND_GAIN = 0.001   # of the eligible facets
+MIN_ROUND_GAIN = 0.0002   # of the eligible facets: a round is productive when it adds about one worthwhile viewpoint
+                          # (cgal_man: 0.9322 instead of 0.9305 for 8 more gap viewpoints, 23 m)
 MIN_VIEWPOINT_GAIN = 0.0002   # of the eligible facets (at least 1): cgal_man: 874 m instead of 1142 m for 0.8 points
+SIGHT_DIRECTIONS = 768   # rays out of an aimed facet's centre at its first search (about 7 degrees apart)
+DENSER = 4               # each later search of a still-unseen facet casts this many times more rays
+MAX_SEARCHES = 3         # 768, 3072, 12288 directions: thin beams leave narrow windows (bscout's tank)
+BATCH_FACETS = 64        # facets aimed at in a round of first searches
+PER_FACET = 4            # candidates kept per aimed facet, for the greedy choice
+SAFETY_TRIALS = 3        # positions per kept candidate that get the exact clearance test (the costly step)
 
 
-def gap_candidates(uncovered: np.ndarray, vertices: np.ndarray, faces: np.ndarray, view_distance: float,
-                   safety: SafetyModel, rng: np.random.Generator) -> Viewpoints:
-    """Safe viewpoints looking at a sample of uncovered facets: along the normal (either side) and
-    tilted 35 degrees off it, at d_view, 0.6 d_view and 0.3 d_view, so facets in recesses (between
-    legs, under arms) get a line of sight."""
-    pick = uncovered if len(uncovered) <= BATCH_FACETS else rng.choice(uncovered, BATCH_FACETS, replace=False)
-    tri = vertices[faces[pick]]
+def sphere_directions(n: int, rng: np.random.Generator) -> np.ndarray:
+    """n unit vectors spread evenly over the sphere (a Fibonacci lattice), turned at random so that
+    repeated searches do not cast the same rays."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = np.pi * (1.0 + 5 ** 0.5) * i
+    r = np.sqrt(1.0 - z * z)
+    dirs = np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return dirs @ q
+
+
+def gap_candidates(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel, view_distance: float,
+                   rng: np.random.Generator, n_directions: int = SIGHT_DIRECTIONS,
+                   per_facet: int = PER_FACET) -> Viewpoints:
+    """Safe viewpoints from which each aimed facet is certainly seen, looking at its centre.
+
+    Rays cast out of the facet's centre over the whole sphere (either side: real meshes are badly
+    wound; rays into the solid stop at once) and along its normal find where the centre is in sight;
+    positions on the free part of each ray at view_distance, 0.6 and 0.3 of it, and 2 and 1.25 x
+    safe_distance (recesses: between legs, under arms) are kept when all three corners are within
+    max_range and the cone, the position passes the SafetyModel and no corner is hidden. Up to
+    `per_facet` of them per facet, on different rays, go to the greedy choice."""
+    V, F = vis.vertices, vis.faces
+    tri = V[F[aimed]]
     centre = tri.mean(axis=1)
     normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    nn = np.linalg.norm(normal, axis=1, keepdims=True)
-    good = nn[:, 0] > 1e-12
-    centre, normal = centre[good], normal[good] / nn[good]
-    helper = np.where(np.abs(normal[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-    e1 = np.cross(normal, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(normal, e1)
-    tilt = np.radians(35.0)
-    axes = [normal] + [np.cos(tilt) * normal + np.sin(tilt) * e for e in (e1, -e1, e2, -e2)]
-    parts = []
-    for dist in (view_distance, 0.6 * view_distance, 0.3 * view_distance):
-        if dist <= safety.safe_distance:
-            continue
-        for side in (1.0, -1.0):
-            for axis in axes:
-                pos = centre + side * axis * dist
-                ok = safety.points_ok(pos)
-                if ok.any():
-                    d = centre[ok] - pos[ok]
-                    d /= np.linalg.norm(d, axis=1, keepdims=True)
-                    k = int(ok.sum())
-                    parts.append(Viewpoints(pos[ok], d, centre[ok], np.full(k, -1), np.zeros(k), np.zeros(k, int)))
-    return Viewpoints.concat(parts)
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    m = len(aimed)
+    sphere = sphere_directions(n_directions, rng)
+    dirs = np.concatenate([np.broadcast_to(sphere, (m, n_directions, 3)), normal[:, None], -normal[:, None]], axis=1)
+    k = dirs.shape[1]
+    eps = 1e-5 * vis.caster.extent
+    flat = dirs.reshape(-1, 3)
+    t_free = vis.caster.first_hit(np.repeat(centre, k, axis=0) + flat * eps, flat).reshape(m, k)
+    safe = safety.safe_distance
+    dists = np.array([view_distance, 0.6 * view_distance, 0.3 * view_distance, 2.0 * safe, 1.25 * safe])
+    dists = np.unique(dists[(dists > safe) & (dists <= vis.max_range)])
+    # a position beyond the first hit has the centre hidden; stay a safe distance short of that hit too
+    fi, ri, di = np.nonzero(dists[None, None, :] <= t_free[:, :, None] - safe)
+    if len(fi) == 0:
+        return Viewpoints.empty()
+    pos = centre[fi] + dirs[fi, ri] * dists[di][:, None]
+    aim = -dirs[fi, ri]
+    rel = tri[fi] - pos[:, None]
+    dist_v = np.linalg.norm(rel, axis=2)
+    along = np.einsum("kij,kj->ki", rel, aim)
+    inside = np.all((dist_v <= vis.max_range) & (along >= vis.cos_half * dist_v), axis=1)
+    fi, ri, di, pos, aim = fi[inside], ri[inside], di[inside], pos[inside], aim[inside]
+    # farther first (a wider view, nearer the spiral), the normal ray first among equals (the wall view
+    # the spiral would have taken), at random otherwise; the cheap test first: corner rays (3 per position,
+    # on the best two positions of each ray) before the exact clearance, measured on a few per facet only
+    priority = dists[di] + safe * (ri >= n_directions) + 1e-3 * safe * rng.random(len(fi))
+    keep = _best_per_group(fi * k + ri, 2, priority)
+    fi, pos, aim, priority = fi[keep], pos[keep], aim[keep], priority[keep]
+    hidden = vis.caster.occluded(np.repeat(pos, 3, axis=0), tri[fi].reshape(-1, 3), vis.end_margin).reshape(-1, 3)
+    seen = ~hidden.any(axis=1)
+    fi, pos, aim, priority = fi[seen], pos[seen], aim[seen], priority[seen]
+    keep = _best_per_group(fi, SAFETY_TRIALS * per_facet, priority)
+    fi, pos, aim, priority = fi[keep], pos[keep], aim[keep], priority[keep]
+    ok = safety.points_ok(pos)
+    fi, pos, aim, priority = fi[ok], pos[ok], aim[ok], priority[ok]
+    keep = _best_per_group(fi, per_facet, priority)
+    fi, pos, aim = fi[keep], pos[keep], aim[keep]
+    n = len(fi)
+    return Viewpoints(pos, aim, centre[fi], np.full(n, -1), np.zeros(n), np.zeros(n, int))
+
+
+def _best_per_group(group: np.ndarray, most: int, priority: np.ndarray) -> np.ndarray:
+    """Indices of the at most `most` members of highest priority in each group."""
+    if len(group) == 0:
+        return np.zeros(0, int)
+    srt = np.lexsort((-priority, group))
+    g_sorted = group[srt]
+    rank = np.arange(len(g_sorted)) - np.searchsorted(g_sorted, g_sorted, side="left")
+    return np.sort(srt[rank < most])
 
 
 def fill_gaps(covered: np.ndarray, eligible: np.ndarray, target: float, vis: VisibilityModel, safety: SafetyModel,
@@ -71,23 +124,36 @@ def fill_gaps(covered: np.ndarray, eligible: np.ndarray, target: float, vis: Vis
     added, added_seen = [], []
     rounds = 0
     stale = 0
-    # facets aimed at once and still unseen are not aimed at again (most are out of every safe line of
-    # sight: in recesses, under overhangs), so each round tries new ones
-    tried = np.zeros(len(covered), bool)
+    # how often each facet was searched for a line of sight: a facet still unseen is searched again
+    # only once every unseen facet has had as many searches, and then more densely
+    searches = np.zeros(len(covered), np.int8)
+    level = 0
     # a round adding fewer than this many facets is unproductive; four in a row end the filling
     min_gain = max(1, int(MIN_ROUND_GAIN * n_eligible))
     # a viewpoint that adds fewer facets than this is not worth its flight
     min_pick = max(1, int(MIN_VIEWPOINT_GAIN * n_eligible))
     while share() < target and time.perf_counter() < deadline and stale < 4 and rounds < MAX_ROUNDS:
-        rounds += 1
         uncovered = np.nonzero(~covered & eligible)[0]
-        fresh = np.nonzero(~covered & eligible & ~tried)[0]
+        fresh = uncovered[searches[uncovered] <= level]
+        # the rim of the unseen patches first (facets touching a seen one): the likeliest to be in some
+        # line of sight, where facets deep in a recess mostly are not
+        seen_vertex = (vis.incidence_t @ covered.astype(np.int32)) > 0
+        rim = fresh[(vis.incidence[fresh] @ seen_vertex.astype(np.int32)) > 0]
+        if len(rim):
+            fresh = rim
         if len(fresh) == 0:
-            break
-        pick = fresh if len(fresh) <= BATCH_FACETS else rng.choice(fresh, BATCH_FACETS, replace=False)
-        tried[pick] = True
+            level += 1
+            if level >= MAX_SEARCHES:
+                break
+            continue
+        rounds += 1
+        n_directions = SIGHT_DIRECTIONS * DENSER ** level
+        # denser searches aim at fewer facets: every round casts about the same number of rays
+        batch = max(1, BATCH_FACETS // DENSER ** level)
+        pick = fresh if len(fresh) <= batch else rng.choice(fresh, batch, replace=False)
+        searches[pick] += 1
         before = int((covered & eligible).sum())
-        cand = gap_candidates(pick, vis.vertices, vis.faces, view_distance, safety, rng)
+        cand = gap_candidates(pick, vis, safety, view_distance, rng, n_directions)
         if len(cand) == 0:
             stale += 1
             continue
