@@ -53,8 +53,8 @@ def gap_candidates(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel,
     wound; rays into the solid stop at once) and along its normal find where the centre is in sight;
     positions on the free part of each ray at view_distance, 0.6 and 0.3 of it, and 2 and 1.25 x
     safe_distance (recesses: between legs, under arms) are kept when all three corners are within
-    max_range and the cone, the position passes the SafetyModel and no corner is hidden. Up to
-    `per_facet` of them per facet, on different rays, go to the greedy choice."""
+    max_range and the cone, no corner is hidden and the position passes SafetyModel.points_ok. Up
+    to `per_facet` of them per facet, farthest first, go to the greedy choice."""
     V, F = vis.vertices, vis.faces
     tri = V[F[aimed]]
     centre = tri.mean(axis=1)
@@ -70,7 +70,7 @@ def gap_candidates(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel,
     safe = safety.safe_distance
     dists = np.array([view_distance, 0.6 * view_distance, 0.3 * view_distance, 2.0 * safe, 1.25 * safe])
     dists = np.unique(dists[(dists > safe) & (dists <= vis.max_range)])
-    # a position beyond the first hit has the centre hidden; stay a safe distance short of that hit too
+    # a position beyond the first hit has the centre hidden; one within safe_distance of that hit is unsafe
     fi, ri, di = np.nonzero(dists[None, None, :] <= t_free[:, :, None] - safe)
     if len(fi) == 0:
         return Viewpoints.empty()
