@@ -22,9 +22,11 @@ TARGET = "target"
 CASES = {
     "aco_model1.stl": ({}, TARGET),
     # a 5 m scale model of an elevated tank: the paper's parameters scaled by 0.3 to its size
-    "bscout_elevated_tank.stl": ({"view_distance": 6.0, "safe_distance": 1.0, "curve_step": 0.6}, 0.90),
+    "bscout_elevated_tank.stl": ({"view_distance": 6.0, "safe_distance": 1.0, "curve_step": 0.6}, TARGET),
     "cgal_cactus.stl": ({"scale": 30.0}, TARGET),
-    "cgal_man.stl": ({"scale": 30.0}, 0.92),          # armpits, between the legs: gap filling stops short
+    # armpits, between the legs: 0.932; the attainable ceiling under safe_distance 2 m is about 0.94
+    # (bench/coverage_ceiling.py), below the target
+    "cgal_man.stl": ({"scale": 30.0}, 0.93),
     "eth_bigben.stl": ({}, TARGET),
     "eth_hoa_hakanaia.stl": ({}, TARGET),
     "fg_coolingtower.stl": ({}, 0.65),                # open thick-walled shell: much of the inner wall is not reached
