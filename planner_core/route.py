@@ -33,6 +33,7 @@ MAX_TURNS_TOTAL = 120
 DETOUR_SEARCHES_TOTAL = 3000
 # a blocked cell costs more than any path through free cells of a grid this size could
 BLOCKED_WEIGHT = 1e9
+TRAPPED_AFTER = 3   # stops in a row unreachable from one stop: that stop is the one cut off
 
 
 @dataclass
@@ -345,15 +346,16 @@ def finalize(stops: list[Stop], safety: SafetyModel, detours: DetourPlanner) -> 
     if ok.all():
         return stops, [], 0
     out = [stops[0]]
-    dropped: list[int] = []
     n_detours = 0
     i = 1
+    failed: list[int] = []   # stops found unreachable from out[-1], in a row
     while i < len(stops):
         nxt = stops[i]
         prev = out[-1]
         straight_ok = ok[i - 1] if prev is stops[i - 1] else safety.segments_clear(prev.point[None], nxt.point[None])[0]
         if straight_ok:
             out.append(nxt)
+            failed = []
             i += 1
             continue
         way = detours.find(prev.point, nxt.point)
@@ -361,9 +363,25 @@ def finalize(stops: list[Stop], safety: SafetyModel, detours: DetourPlanner) -> 
             out += [Stop(None, p) for p in way]
             out.append(nxt)
             n_detours += 1
-        elif nxt.vp is not None:
-            dropped.append(nxt.vp)
+            failed = []
+            i += 1
+            continue
+        failed.append(i)
+        if len(failed) >= TRAPPED_AFTER and prev.vp is not None:
+            # nothing after it is reachable: the stop we stand on is cut off (a pocket between legs,
+            # under a tank), not the ones after it. Drop it instead and go on from before it; as the
+            # first stop, the next one takes its place.
+            out.pop()
+            i = failed[0]
+            failed = []
+            if not out:
+                out.append(stops[i])
+                i += 1
+            continue
         i += 1
+    # every viewpoint not flown is dropped (a stop dropped as cut off may have been retried and kept)
+    kept = {id(st) for st in out}
+    dropped = [st.vp for st in stops if st.vp is not None and id(st) not in kept]
     return out, dropped, n_detours
 
 
