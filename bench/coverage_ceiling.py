@@ -19,38 +19,20 @@ import time
 import numpy as np
 
 import planner_core
+from bench.baselines.common import build_models
+from planner_core.coverage import fibonacci_sphere
 from planner_core.load import load_mesh
-from planner_core.occupancy import build_occupancy, oriented_facets
-from planner_core.pipeline import check_voxel_grid, parse_params
-from planner_core.raycast import RayCaster
-from planner_core.safety import SafetyModel
-from planner_core.visibility import VisibilityModel
+from planner_core.pipeline import parse_params
 from tests.conftest import MESHES
 from tests.core.test_integration_meshes import CASES, SYNTHETIC
-
-
-def fibonacci_sphere(n: int) -> np.ndarray:
-    i = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * i / n
-    phi = np.pi * (1.0 + 5 ** 0.5) * i
-    r = np.sqrt(1.0 - z * z)
-    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
 
 
 def models(source, params):
     """The planner's safety and visibility models for this mesh, built as the pipeline builds them."""
     params = parse_params(params)
     loaded = load_mesh(source, params)
-    surface = loaded.surface
-    V, F = np.asarray(surface.vertices), np.asarray(surface.faces)
-    ground_z = float(params.ground_z) if params.ground_z is not None else float(surface.bounds[0][2])
-    voxel = check_voxel_grid(surface.extents, params)
-    caster = RayCaster(V, F)
-    occ = build_occupancy(V, F, voxel, caster)
-    _, _, ground = oriented_facets(V, F, occ, ground_z, params.safe_distance)
-    safety = SafetyModel(V, F, occ, params.safe_distance, ground_z)
-    vis = VisibilityModel(V, F, caster, params.fov_deg, params.effective_max_range)
-    return params, V, F, caster, safety, vis, ~ground
+    m = build_models(loaded, params)
+    return loaded, params, m.V, m.F, m.caster, m.safety, m.vis, m.inspectable
 
 
 def search_facet(f, V, F, caster, safety, vis, dirs, fractions):
@@ -88,9 +70,9 @@ def search_facet(f, V, F, caster, safety, vis, dirs, fractions):
 
 
 def ceiling(source, params, n_dirs=2000, n_dist=12, covered=None, sample=0):
-    params_m, V, F, caster, safety, vis, inspectable = models(source, params)
+    loaded, params, V, F, caster, safety, vis, inspectable = models(source, params)
     if covered is None:
-        covered = planner_core.plan(source, params).facet_covered
+        covered = planner_core.plan(loaded, params).facet_covered
     unseen = np.nonzero(~covered & inspectable)[0]
     n_unseen = len(unseen)
     if sample and sample < n_unseen:

@@ -134,8 +134,9 @@ def count_rows(database_url: str) -> int:
         return conn.execute("SELECT count(*) FROM plans").fetchone()[0]
 
 
-def run(workdir: Path, get_clients: int, per_client: int, post_clients: int, workers: int) -> dict:
-    with Deployment("distributed", workdir, workers=workers) as stack, \
+def run(workdir: Path, get_clients: int, per_client: int, post_clients: int, workers: int,
+        rate_limit: str | None) -> dict:
+    with Deployment("distributed", workdir, workers=workers, rate_limit=rate_limit) as stack, \
             httpx.Client(base_url=stack.url, timeout=60) as client:
         seed = client.post("/plans", files={"mesh": (SMALL.name, SMALL.read_bytes())}).json()["id"]
         assert wait_for_status(client, seed)["status"] == "succeeded"
@@ -203,12 +204,8 @@ def main(argv=None) -> int:
     sections, all_ok = [], True
     for label, limit in (("Default rate limit (50/s, burst 200; every client here shares one address)", None),
                          ("Rate limit off (RATE_LIMIT_PER_S=0): what the server itself answers", "0")):
-        if limit is None:
-            os.environ.pop("RATE_LIMIT_PER_S", None)
-        else:
-            os.environ["RATE_LIMIT_PER_S"] = limit
         with tempfile.TemporaryDirectory(prefix="load-bench-") as tmp:
-            r = run(Path(tmp), args.get_clients, args.per_client, args.post_clients, args.workers)
+            r = run(Path(tmp), args.get_clients, args.per_client, args.post_clients, args.workers, limit)
         ok, lines = report(r, args, label)
         all_ok &= ok
         sections += lines

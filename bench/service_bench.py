@@ -41,7 +41,7 @@ def post(client: httpx.Client, mesh: Path) -> str:
 class Deployment:
     """A stack on the embedded default or on a fresh PostgreSQL database + Redis."""
 
-    def __init__(self, kind: str, workdir: Path, workers: int = 1, api_workers: int = 1):
+    def __init__(self, kind: str, workdir: Path, workers: int = 1, api_workers: int = 1, rate_limit: str | None = "0"):
         self.kind, self.db_name = kind, None
         run = uuid.uuid4().hex[:8]
         if kind == "embedded":
@@ -53,8 +53,10 @@ class Deployment:
             env = {"DATABASE_URL": f"postgresql://postgres@127.0.0.1:5432/{self.db_name}", "BROKER_URL": REDIS_URL,
                    "PLAN_QUEUE": f"plans-bench-{run}"}
         # the server's own latency and throughput: every client here shares one address, so the
-        # per-client rate limit (issue 5; bench.load_bench measures it) is off
-        env["RATE_LIMIT_PER_S"] = "0"
+        # per-client rate limit (issue 5; bench.load_bench measures it) is off unless asked for
+        # (rate_limit None: the service's default)
+        if rate_limit is not None:
+            env["RATE_LIMIT_PER_S"] = rate_limit
         self.stack = ServiceStack(env, workdir / "logs", workers=workers, name=f"{kind}-{run}",
                                   api_workers=api_workers)
 

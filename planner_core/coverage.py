@@ -32,16 +32,19 @@ PER_FACET = 4            # candidates kept per aimed facet, for the greedy choic
 SAFETY_TRIALS = 3        # positions per kept candidate that get the exact clearance test (the costly step)
 
 
-def sphere_directions(n: int, rng: np.random.Generator) -> np.ndarray:
-    """n unit vectors spread evenly over the sphere (a Fibonacci lattice), turned at random so that
-    repeated searches do not cast the same rays."""
+def fibonacci_sphere(n: int) -> np.ndarray:
+    """n unit vectors spread evenly over the sphere (a Fibonacci lattice)."""
     i = np.arange(n) + 0.5
     z = 1.0 - 2.0 * i / n
     phi = np.pi * (1.0 + 5 ** 0.5) * i
     r = np.sqrt(1.0 - z * z)
-    dirs = np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def sphere_directions(n: int, rng: np.random.Generator) -> np.ndarray:
+    """The Fibonacci lattice turned at random, so that repeated searches do not cast the same rays."""
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-    return dirs @ q
+    return fibonacci_sphere(n) @ q
 
 
 def gap_candidates(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel, view_distance: float,
@@ -137,8 +140,9 @@ def fill_gaps(covered: np.ndarray, eligible: np.ndarray, target: float, vis: Vis
         fresh = uncovered[searches[uncovered] <= level]
         # the rim of the unseen patches first (facets touching a seen one): the likeliest to be in some
         # line of sight, where facets deep in a recess mostly are not
-        seen_vertex = (vis.incidence_t @ covered.astype(np.int32)) > 0
-        rim = fresh[(vis.incidence[fresh] @ seen_vertex.astype(np.int32)) > 0]
+        seen_vertex = np.zeros(len(vis.vertices), bool)
+        seen_vertex[vis.faces[covered]] = True
+        rim = fresh[seen_vertex[vis.faces[fresh]].any(axis=1)]
         if len(rim):
             fresh = rim
         if len(fresh) == 0:

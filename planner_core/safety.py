@@ -43,7 +43,6 @@ class SafetyModel:
         rel = triangles - centres[:, None]
         self.centres = centres
         self.radii = np.sqrt(np.einsum("ijk,ijk->ij", rel, rel).max(axis=1))   # per triangle, about its centre
-        self.tri_radius = float(self.radii.max()) if len(self.radii) else 0.0
         # one k-d tree of centres per size class: a ball query must reach out by the largest radius of
         # its class, and a few large triangles would otherwise widen every query over the small ones
         cuts = np.quantile(self.radii, RADIUS_CLASS_QUANTILES) if len(self.radii) else []

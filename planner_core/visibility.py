@@ -47,7 +47,6 @@ class VisibilityModel:
         # vertex x facet incidence: a facet is seen when its column sums to 3 over seen vertices
         self.incidence_t = sparse.csr_matrix(
             (np.ones(3 * n_f, dtype=np.int8), (self.faces.ravel(), np.repeat(np.arange(n_f), 3))), shape=(n_v, n_f))
-        self.incidence = self.incidence_t.T.tocsr()   # facet x vertex
         # vertices in Morton order (and each vertex's rank in it)
         self.order = morton_order(self.vertices) if n_v else np.zeros(0, np.int64)
         self.rank = np.empty(n_v, np.int64)

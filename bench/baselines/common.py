@@ -17,8 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner_core.load import LoadedMesh
-from planner_core.occupancy import auto_voxel_size, build_occupancy, oriented_facets
+from planner_core.occupancy import build_occupancy, oriented_facets
 from planner_core.params import PlanParams
+from planner_core.pipeline import check_voxel_grid
 from planner_core.raycast import RayCaster
 from planner_core.route import DetourPlanner, Stop, finalize
 from planner_core.safety import SafetyModel
@@ -55,7 +56,7 @@ def build_models(loaded: LoadedMesh, params: PlanParams) -> Models:
     surface = loaded.surface
     V, F = np.asarray(surface.vertices), np.asarray(surface.faces)
     ground_z = float(params.ground_z) if params.ground_z is not None else float(surface.bounds[0][2])
-    voxel = float(params.voxel_size) if params.voxel_size else auto_voxel_size(surface.extents)
+    voxel = check_voxel_grid(surface.extents, params)
     caster = RayCaster(V, F)
     occ = build_occupancy(V, F, voxel, caster)
     # outward normals and the inspectable facets: the pipeline's own definition

@@ -20,22 +20,22 @@ import trimesh
 
 import planner_core
 from bench import run_peers
+from bench.cases import build
 from bench.baselines import plan_structure_scan, plan_two_stage
 from bench.baselines.structure_scan import camera_footprint
-from planner_core import synthetic
 from planner_core.params import PlanParams
 from tests.conftest import REPO
-from tests.core.independent import FclClearance, recount_visible
+from tests.core.independent import FclClearance, clearance_violation, recount_visible
 
-PARAMS = dict(view_distance=6.0, safe_distance=1.0, curve_step=1.0)
+# the quick tower of bench/cases.py, the one the subprocess check below plans too
+MESH, PARAMS = build("tiny_tower")
 M_KEYS = {"coverage", "coverage_area", "viewpoints", "path_length", "time_s", "min_clearance"}
 
 
 @pytest.fixture(scope="module")
 def case():
-    mesh = synthetic.tower(height=14.0, radius=1.5, sections=24)
     params = PlanParams(**PARAMS)
-    loaded = planner_core.load_mesh(mesh, params)
+    loaded = planner_core.load_mesh(MESH, params)
     surface = trimesh.Trimesh(np.asarray(loaded.surface.vertices), np.asarray(loaded.surface.faces), process=False)
     return loaded, params, surface, FclClearance(surface)
 
@@ -47,25 +47,13 @@ def results(case):
             "two_stage": plan_two_stage(loaded, params)}
 
 
-def _clearance_ok(fcl_check: FclClearance, path: np.ndarray, safe: float, ground: float) -> tuple[bool, str]:
-    if path[:, 2].min() < ground + safe - 1e-6:
-        return False, f"flies at z {path[:, 2].min():.3f}, below ground + safe_distance"
-    spacing = safe / 10.0
-    d_min = fcl_check.path_min_distance(path, spacing)
-    if d_min < safe - spacing / 2.0 - 1e-3:
-        return False, f"sampled path comes within {d_min:.3f} m"
-    for a, b in zip(path[:-1], path[1:]):
-        if fcl_check.segment_collides(a, b, safe * 0.995):
-            return False, f"segment {a} -> {b} is too close"
-    return True, ""
-
-
 @pytest.mark.parametrize("method", ["structure_scan", "two_stage"])
 def test_path_keeps_safe_distance(method, case, results):
     _, params, surface, fcl_check = case
     r = results[method]
     assert len(r.positions) > 0 and len(r.path) >= len(r.positions)
-    ok, why = _clearance_ok(fcl_check, r.path, params.safe_distance, float(surface.bounds[0][2]))
+    why = clearance_violation(fcl_check, r.path, params.safe_distance, float(surface.bounds[0][2]))
+    ok = why is None
     assert ok, f"{method}: {why}"
     assert r.stats["min_clearance"] >= params.safe_distance - 1e-3
     # every photo viewpoint is a point of the flown path, in flight order
@@ -84,7 +72,7 @@ def test_clearance_check_can_fail(case, results):
     _, params, surface, fcl_check = case
     path = results["structure_scan"].path.copy()
     path[:, :2] *= 0.25
-    ok, _ = _clearance_ok(fcl_check, path, params.safe_distance, float(surface.bounds[0][2]))
+    ok = clearance_violation(fcl_check, path, params.safe_distance, float(surface.bounds[0][2])) is None
     assert not ok
 
 
@@ -149,7 +137,7 @@ def _check_row(row: dict, name: str):
         assert 0.0 < s["coverage"] <= 1.0 and 0.0 < s["coverage_area"] <= 1.0
         assert isinstance(s["viewpoints"], int) and s["viewpoints"] > 0
         assert s["path_length"] > 0 and s["time_s"] > 0
-        assert s["min_clearance"] >= 1.0 - 1e-3          # safe_distance of the case
+        assert s["min_clearance"] >= PARAMS["safe_distance"] - 1e-3
 
 
 def test_peer_case_json_row_and_results_document():

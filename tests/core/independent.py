@@ -44,6 +44,22 @@ class FclClearance:
         return bool(fcl.collide(capsule, self.obj, fcl.CollisionRequest(), result))
 
 
+def clearance_violation(fcl_check: FclClearance, path: np.ndarray, safe: float, ground: float) -> str | None:
+    """Why the flown polyline is unsafe by fcl, or None: below ground + safe, a dense sample closer than
+    safe (within half the sample spacing), or a capsule just inside safe around a segment touching."""
+    path = np.asarray(path, dtype=np.float64)
+    if path[:, 2].min() < ground + safe - 1e-6:
+        return f"flies at z {path[:, 2].min():.3f}, below ground + safe_distance"
+    spacing = safe / 10.0
+    d_min = fcl_check.path_min_distance(path, spacing)
+    if d_min < safe - spacing / 2.0 - 1e-3:
+        return f"path comes within {d_min:.3f} m of the structure"
+    for a, b in zip(path[:-1], path[1:]):
+        if fcl_check.segment_collides(a, b, safe * 0.995):
+            return f"segment {a} -> {b} is too close"
+    return None
+
+
 def recount_visible(mesh: trimesh.Trimesh, positions, directions, fov_deg: float, max_range: float,
                     engine: str = "embree") -> np.ndarray:
     """Facets seen from the viewpoints: all three vertices in the cone and range, and the first hit

@@ -11,7 +11,7 @@ import trimesh
 import planner_core
 from planner_core import synthetic
 from tests.conftest import MESHES, shared_meshes
-from tests.core.independent import FclClearance, check_plan_document, recount_visible
+from tests.core.independent import FclClearance, check_plan_document, clearance_violation, recount_visible
 
 SHARED_NAMES = [p.name for p in shared_meshes()] or ["<missing shared meshes>"]
 
@@ -67,12 +67,8 @@ def _check(source, params: dict, expected):
     assert path[:, 2].min() >= ground + safe - 1e-6
 
     # clearance, by fcl: dense samples, and a capsule just inside the safe distance around each segment
-    fcl_check = FclClearance(mesh)
-    spacing = safe / 10.0
-    d_min = fcl_check.path_min_distance(path, spacing)
-    assert d_min >= safe - spacing / 2.0 - 1e-3, f"path comes within {d_min:.3f} m of the structure"
-    for a, b in zip(path[:-1], path[1:]):
-        assert not fcl_check.segment_collides(a, b, safe * 0.995), f"segment {a} -> {b} is too close"
+    why = clearance_violation(FclClearance(mesh), path, safe, ground)
+    assert why is None, why
     assert stats["min_clearance"] >= safe - 1e-3
 
     # coverage, recounted from the output viewpoints
