@@ -84,9 +84,12 @@ def sweep(db, settings: Settings, publish: Callable[[str], None],
         if changed and in_broker is not None and plan_id in in_broker:
             out["still_queued"].append(plan_id)      # its message is there: it only waits its turn
             continue
-        if changed and _publish(db, publish, plan_id):
-            log.info("plan %s: queued since before %s without starting: published again", plan_id, old.isoformat())
-            out["republished"].append(plan_id)
+        if not changed:
+            continue
+        if not _publish(db, publish, plan_id):
+            break      # the broker is down: the rest stay as they are, for the next sweep
+        log.info("plan %s: queued since before %s without starting: published again", plan_id, old.isoformat())
+        out["republished"].append(plan_id)
     return out
 
 
@@ -102,35 +105,30 @@ def _publish(db, publish: Callable[[str], None], plan_id: str) -> bool:
         return False
 
 
-class Sweeper(threading.Thread):
-    """Runs `sweep` every SWEEP_INTERVAL_S in a daemon thread (and `extra()` every `extra_interval` s)."""
+class Periodic(threading.Thread):
+    """Runs `fn()` every `interval_s` seconds in a daemon thread; an error (the database down) is
+    logged and the next round tries again."""
 
-    def __init__(self, db, settings: Settings, publish: Callable[[str], None], name: str = "sweeper",
-                 extra: Callable[[], None] | None = None, extra_interval: float | None = None,
-                 pending: Callable[[], set[str] | None] | None = None):
+    def __init__(self, fn: Callable[[], object], interval_s: float, name: str):
         super().__init__(name=name, daemon=True)
-        self.db, self.settings, self.publish, self.pending = db, settings, publish, pending
-        self.extra, self.extra_interval = extra, extra_interval
+        self.fn, self.interval_s = fn, interval_s
         self.stopping = threading.Event()
 
     def run(self) -> None:
-        tick = min(self.settings.sweep_interval_s, self.extra_interval or self.settings.sweep_interval_s)
-        next_sweep = next_extra = 0.0
         while not self.stopping.is_set():
-            clock = time.monotonic()
-            if self.extra and clock >= next_extra:
-                next_extra = clock + self.extra_interval
-                self._guarded(self.extra)
-            if clock >= next_sweep:
-                next_sweep = clock + self.settings.sweep_interval_s
-                self._guarded(lambda: sweep(self.db, self.settings, self.publish, self.pending))
-            self.stopping.wait(tick)
-
-    def _guarded(self, fn) -> None:
-        try:
-            fn()
-        except Exception as exc:          # the database is down: try again next time
-            log.warning("%s: %s: %s", self.name, exc.__class__.__name__, str(exc)[:300])
+            try:
+                self.fn()
+            except Exception as exc:
+                log.warning("%s: %s: %s", self.name, exc.__class__.__name__, str(exc)[:300])
+            self.stopping.wait(self.interval_s)
 
     def stop(self) -> None:
         self.stopping.set()
+
+
+class Sweeper(Periodic):
+    """Runs `sweep` every SWEEP_INTERVAL_S in a daemon thread."""
+
+    def __init__(self, db, settings: Settings, publish: Callable[[str], None], name: str = "sweeper",
+                 pending: Callable[[], set[str] | None] | None = None):
+        super().__init__(lambda: sweep(db, settings, publish, pending), settings.sweep_interval_s, name)

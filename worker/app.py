@@ -12,7 +12,7 @@ from celery.signals import worker_init, worker_process_init, worker_ready, worke
 
 from storage import PLAN_TASK, Database, SchemaNotCurrent, get_settings, utcnow
 from storage.pending import pending_plan_ids, publish_plan
-from storage.sweep import Sweeper
+from storage.sweep import Periodic, Sweeper
 
 log = logging.getLogger("spiral_inspect.worker")
 
@@ -91,6 +91,7 @@ def _clean_processed_messages(max_age_s: float = 86400) -> None:
 
 
 _sweeper: Sweeper | None = None
+_heartbeat: Periodic | None = None
 
 
 def lease_until() -> datetime:
@@ -117,13 +118,14 @@ def renew_leases(hostname: str) -> int:
 
 @worker_ready.connect
 def _start_sweeper(sender=None, **_):
-    """The lease heartbeat and the sweeper, in a thread of the worker's main process."""
-    global _sweeper
+    """The lease heartbeat and the sweeper, each in its own thread of the worker's main process (a slow
+    sweep, e.g. publishing while the broker is down, must not delay the heartbeat past the lease)."""
+    global _sweeper, _heartbeat
     hostname = sender.hostname
-
+    _heartbeat = Periodic(lambda: renew_leases(hostname), settings.plan_lease_s / 3, name="lease-heartbeat")
     _sweeper = Sweeper(database(), settings, lambda plan_id: publish_plan(app, plan_id), name="worker-sweeper",
-                       extra=lambda: renew_leases(hostname), extra_interval=settings.plan_lease_s / 3,
                        pending=lambda: pending_plan_ids(app, settings.plan_queue))
+    _heartbeat.start()
     _sweeper.start()
     log.info("lease heartbeat every %.1f s and sweeper every %.1f s started for %s",
              settings.plan_lease_s / 3, settings.sweep_interval_s, hostname)
@@ -131,5 +133,6 @@ def _start_sweeper(sender=None, **_):
 
 @worker_shutdown.connect
 def _stop_sweeper(**_):
-    if _sweeper is not None:
-        _sweeper.stop()
+    for thread in (_heartbeat, _sweeper):
+        if thread is not None:
+            thread.stop()
