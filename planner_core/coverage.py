@@ -50,6 +50,17 @@ def sphere_directions(n: int, rng: np.random.Generator) -> np.ndarray:
 def gap_candidates(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel, view_distance: float,
                    rng: np.random.Generator, n_directions: int = SIGHT_DIRECTIONS,
                    per_facet: int = PER_FACET) -> Viewpoints:
+    """Safe viewpoints from which each aimed facet is certainly seen (see sight_search)."""
+    return sight_search(aimed, vis, safety, view_distance, rng, n_directions, per_facet)[0]
+
+
+# how far the sight search got for a facet: the last test some candidate position of it passed
+NO_ROOM, HIDDEN, UNSAFE, IN_SIGHT = 0, 1, 2, 3
+
+
+def sight_search(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel, view_distance: float,
+                 rng: np.random.Generator, n_directions: int = SIGHT_DIRECTIONS,
+                 per_facet: int = PER_FACET) -> tuple[Viewpoints, np.ndarray]:
     """Safe viewpoints from which each aimed facet is certainly seen, looking at its centre.
 
     Rays cast out of the facet's centre over the whole sphere (either side: real meshes are badly
@@ -57,7 +68,12 @@ def gap_candidates(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel,
     positions on the free part of each ray at view_distance, 0.6 and 0.3 of it, and 2 and 1.25 x
     safe_distance (recesses: between legs, under arms) are kept when all three corners are within
     max_range and the cone, no corner is hidden and the position passes SafetyModel.points_ok. Up
-    to `per_facet` of them per facet, farthest first, go to the greedy choice."""
+    to `per_facet` of them per facet, farthest first, go to the greedy choice.
+
+    Also returns, per aimed facet, how far its search got: NO_ROOM (no position on a free line of
+    sight keeps safe_distance from the hit that ends it), HIDDEN (positions with room, but from none
+    are all three corners in range, in the cone and unoccluded), UNSAFE (corners seen, but every such
+    position fails the clearance test) or IN_SIGHT (a candidate was found)."""
     V, F = vis.vertices, vis.faces
     tri = V[F[aimed]]
     centre = tri.mean(axis=1)
@@ -75,8 +91,10 @@ def gap_candidates(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel,
     dists = np.unique(dists[(dists > safe) & (dists <= vis.max_range)])
     # a position beyond the first hit has the centre hidden; one within safe_distance of that hit is unsafe
     fi, ri, di = np.nonzero(dists[None, None, :] <= t_free[:, :, None] - safe)
+    reached = np.full(m, NO_ROOM, np.int8)
     if len(fi) == 0:
-        return Viewpoints.empty()
+        return Viewpoints.empty(), reached
+    reached[fi] = HIDDEN   # room on some line of sight; what follows is whether the corners are seen
     pos = centre[fi] + dirs[fi, ri] * dists[di][:, None]
     aim = -dirs[fi, ri]
     rel = tri[fi] - pos[:, None]
@@ -93,14 +111,49 @@ def gap_candidates(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel,
     hidden = vis.caster.occluded(np.repeat(pos, 3, axis=0), tri[fi].reshape(-1, 3), vis.end_margin).reshape(-1, 3)
     seen = ~hidden.any(axis=1)
     fi, pos, aim, priority = fi[seen], pos[seen], aim[seen], priority[seen]
+    reached[fi] = UNSAFE
     keep = _best_per_group(fi, SAFETY_TRIALS * per_facet, priority)
     fi, pos, aim, priority = fi[keep], pos[keep], aim[keep], priority[keep]
     ok = safety.points_ok(pos)
     fi, pos, aim, priority = fi[ok], pos[ok], aim[ok], priority[ok]
     keep = _best_per_group(fi, per_facet, priority)
     fi, pos, aim = fi[keep], pos[keep], aim[keep]
+    reached[fi] = IN_SIGHT
     n = len(fi)
-    return Viewpoints(pos, aim, centre[fi], np.full(n, -1), np.zeros(n), np.zeros(n, int))
+    return Viewpoints(pos, aim, centre[fi], np.full(n, -1), np.zeros(n), np.zeros(n, int)), reached
+
+
+SURVEY_MAX_FACETS = 200    # unseen facets a sight survey searches; more are sampled and the counts scaled
+                           # (cgal_man: the in-sight share within about 0.15 point of coverage; 0.2-0.6 s a plan)
+SURVEY_BATCH = 128         # facets per search call (about 100k rays)
+SURVEY_TRIALS = 8          # candidates per facet that get the exact clearance test before a facet counts as UNSAFE
+SURVEY_LEVELS = 2          # 768 then 3072 directions (the second doubles what cgal_man has in sight)
+
+
+def sight_survey(unseen: np.ndarray, vis: VisibilityModel, safety: SafetyModel, view_distance: float,
+                 seed: int = 2) -> dict:
+    """Why the facets a plan leaves unseen are unseen: each one's sight search (768 directions, then
+    4x as many for those not found in sight), classified by how far it got. All of them are searched,
+    or a random sample of SURVEY_MAX_FACETS whose counts are scaled to all. `in_sight` facets can be
+    seen from some safe position; the others are, to this search's resolution, out of reach (a
+    denser search finds a few more in sight: it is an estimate, not a bound)."""
+    unseen = np.asarray(unseen, dtype=np.int64)
+    rng = np.random.default_rng(seed)
+    searched = unseen if len(unseen) <= SURVEY_MAX_FACETS else np.sort(rng.choice(unseen, SURVEY_MAX_FACETS, replace=False))
+    reached = np.full(len(searched), NO_ROOM, np.int8)
+    todo = np.arange(len(searched))
+    for level in range(SURVEY_LEVELS):
+        n_directions = SIGHT_DIRECTIONS * DENSER ** level
+        batch = max(1, SURVEY_BATCH // DENSER ** level)
+        for s in range(0, len(todo), batch):
+            part = todo[s:s + batch]
+            _, got = sight_search(searched[part], vis, safety, view_distance, rng, n_directions, SURVEY_TRIALS)
+            reached[part] = np.maximum(reached[part], got)
+        todo = todo[reached[todo] != IN_SIGHT]
+    counts = np.bincount(reached, minlength=4) * (len(unseen) / max(1, len(searched)))
+    return {"unseen": int(len(unseen)), "searched": int(len(searched)), "no_room": int(round(counts[NO_ROOM])),
+            "hidden": int(round(counts[HIDDEN])), "unsafe": int(round(counts[UNSAFE])),
+            "in_sight": int(round(counts[IN_SIGHT]))}
 
 
 def _best_per_group(group: np.ndarray, most: int, priority: np.ndarray) -> np.ndarray:

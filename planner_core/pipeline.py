@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pydantic
 
-from .coverage import fill_gaps, prune_route
+from .coverage import fill_gaps, prune_route, sight_survey
 from .errors import InputError, PlanningFailed
 from .load import LoadedMesh, load_mesh
 from .occupancy import auto_voxel_size, build_occupancy, longest_edges, oriented_facets
@@ -72,6 +72,32 @@ def check_voxel_grid(extents, params: PlanParams) -> float:
                          f"({cells:.3g} voxels): use at least {np.max(extents) / 300:.3g} m",
                          code="invalid_params", details={"errors": [{"field": "voxel_size", "message": "too small"}]})
     return voxel
+
+
+def _survey_message(survey: dict, params: PlanParams, coverage: float, n_inspectable: int) -> str:
+    """The sight survey in words: where the unseen facets are and what would reach them."""
+    est = "about " if survey["searched"] < survey["unseen"] else ""
+    parts = []
+    if survey["no_room"]:
+        parts.append(f"{est}{survey['no_room']} lie in recesses too narrow for safe_distance: every line of sight out "
+                     f"of them meets the structure within about {2.25 * params.safe_distance:g} m (a smaller "
+                     "safe_distance reaches into them)")
+    if survey["hidden"]:
+        parts.append(f"{est}{survey['hidden']} have, from every open position, a corner hidden or not all three "
+                     f"corners within max_range and the {params.fov_deg:g} degree view")
+    if survey["unsafe"]:
+        parts.append(f"{est}{survey['unsafe']} are seen only from positions closer than safe_distance to another "
+                     "part or below the lowest flyable altitude")
+    if survey["in_sight"]:
+        parts.append(f"{est}{survey['in_sight']} are in sight of a safe position, left because each such viewpoint "
+                     "would add little")
+    ceiling = min(1.0, coverage + survey["in_sight"] / max(1, n_inspectable))
+    verdict = (f"; about {ceiling:.3f} of the inspectable facets are in sight of a safe position at these "
+               f"parameters (a denser search finds a little more), so the target {params.coverage_target:g} is out of reach"
+               if ceiling < params.coverage_target else "")
+    searched = (f"A sight search from {survey['searched']} of them at random, scaled to all" if est
+                else "A sight search from each")
+    return f"{searched}: " + "; ".join(parts) + verdict
 
 
 def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
@@ -245,10 +271,16 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     min_clear = safety.min_clearance(path)
     coverage = float(covered.mean())
     coverage_insp = inspectable_share(covered)
+    survey = None
     if coverage_insp < params.coverage_target:
         unseen = ~covered & inspectable
+        t0 = time.perf_counter()
+        survey = sight_survey(np.nonzero(unseen)[0], vis, safety, params.view_distance)
+        timings["sight_survey"] = round(time.perf_counter() - t0, 4)
+        clock[0] += time.perf_counter() - t0
         message = (f"coverage of inspectable facets {coverage_insp:.4f} is below the target {params.coverage_target:g}: "
-                   f"{int(unseen.sum())} facets are not seen from any safe viewpoint")
+                   f"{int(unseen.sum())} inspectable facets are unseen. " + _survey_message(survey, params, coverage_insp,
+                                                                                             int(inspectable.sum())))
         # a facet is seen when all three corners are in one view: one whose corners cannot all lie within
         # max_range of a single point is never seen, however the viewpoints are placed
         too_big = int((longest_edges(V[F[unseen]]) > 2.0 * params.effective_max_range).sum())
@@ -274,6 +306,10 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
         "path_length": route.length,
         "min_clearance": min_clear,
         "coverage_first_pass": first_pass,
+        # why the unseen are unseen, and what is in sight at all (None when the target is reached)
+        "sight_survey": survey,
+        "coverage_in_sight": (None if survey is None else
+                              min(1.0, coverage_insp + survey["in_sight"] / max(1, int(inspectable.sum())))),
         "densified": densified,
         "skeleton_curves": len(skeleton.curves),
         "voxel_size": voxel,

@@ -110,3 +110,61 @@ def check_plan_document(doc: dict, mesh: trimesh.Trimesh) -> dict:
     for v in vps:
         assert abs(np.linalg.norm(v["direction"]) - 1.0) < 1e-5
     return {"path": path, "length": length}
+
+
+class SightSearch:
+    """Whether any safe position sees a facet, searched by this module's own means: random directions
+    out of the facet centre (trimesh's ray queries give the free part of each), positions along them
+    from safe_distance to max_range, the cone aimed at the centre with all three corners in range and
+    unoccluded, outside the solid (trimesh's contains), above ground + safe_distance, and fcl's exact
+    distance at least safe_distance."""
+
+    def __init__(self, mesh: trimesh.Trimesh, fcl_check: FclClearance, safe: float, ground: float,
+                 fov_deg: float, max_range: float, n_directions: int = 2000, n_distances: int = 10):
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+        self.mesh, self.fcl, self.safe, self.ground = mesh, fcl_check, safe, ground
+        self.rays = RayMeshIntersector(mesh)
+        self.cos_half = np.cos(np.radians(fov_deg / 2.0))
+        self.max_range = max_range
+        self.n_directions, self.n_distances = n_directions, n_distances
+        self.tol = 1e-5 * float(np.max(mesh.extents))
+
+    def _first_hit(self, origins, directions):
+        loc, ray_i, _ = self.rays.intersects_location(origins, directions, multiple_hits=False)
+        t = np.full(len(origins), np.inf)
+        if len(ray_i):
+            np.minimum.at(t, ray_i, np.linalg.norm(loc - origins[ray_i], axis=1))
+        return t
+
+    def sees(self, facet: int, rng: np.random.Generator, fcl_trials: int = 60) -> bool:
+        tri = np.asarray(self.mesh.vertices)[self.mesh.faces[facet]]
+        c = tri.mean(axis=0)
+        d = rng.normal(size=(self.n_directions, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        t_free = self._first_hit(c + d * self.tol, d)
+        r = np.linspace(self.safe, self.max_range, self.n_distances)
+        di, ri = np.nonzero(r[None, :] < t_free[:, None] - self.safe)
+        pos = c + d[di] * r[ri][:, None]
+        pos = pos[pos[:, 2] >= self.ground + self.safe]
+        rel = tri[None] - pos[:, None]
+        dist = np.linalg.norm(rel, axis=2)
+        aim = c - pos
+        aim /= np.linalg.norm(aim, axis=1, keepdims=True)
+        along = np.einsum("kij,kj->ki", rel, aim)
+        pos = pos[np.all((dist <= self.max_range) & (along >= self.cos_half * dist), axis=1)]
+        if len(pos) == 0:
+            return False
+        # corners unoccluded: the first hit toward each corner is not before it
+        corners = np.tile(tri, (len(pos), 1))
+        origins = np.repeat(pos, 3, axis=0)
+        vec = corners - origins
+        length = np.linalg.norm(vec, axis=1)
+        first = self._first_hit(origins, vec / length[:, None])
+        pos = pos[(first >= length - self.tol).reshape(-1, 3).all(axis=1)]
+        if len(pos) == 0:
+            return False
+        pos = pos[~self.mesh.contains(pos)]
+        for p in pos[rng.permutation(len(pos))[:fcl_trials]]:
+            if self.fcl.point_distance(p) >= self.safe:
+                return True
+        return False

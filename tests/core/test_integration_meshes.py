@@ -11,7 +11,7 @@ import trimesh
 import planner_core
 from planner_core import synthetic
 from tests.conftest import MESHES, shared_meshes
-from tests.core.independent import FclClearance, check_plan_document, clearance_violation, recount_visible
+from tests.core.independent import FclClearance, SightSearch, check_plan_document, clearance_violation, recount_visible
 
 SHARED_NAMES = [p.name for p in shared_meshes()] or ["<missing shared meshes>"]
 
@@ -24,8 +24,8 @@ CASES = {
     # a 5 m scale model of an elevated tank: the paper's parameters scaled by 0.3 to its size
     "bscout_elevated_tank.stl": ({"view_distance": 6.0, "safe_distance": 1.0, "curve_step": 0.6}, TARGET),
     "cgal_cactus.stl": ({"scale": 30.0}, TARGET),
-    # armpits, between the legs: 0.932; the attainable ceiling under safe_distance 2 m is about 0.94
-    # (bench/coverage_ceiling.py), below the target
+    # armpits, between the legs: 0.932; what is in sight of any position 2 m clear is about 0.94
+    # (the plan's sight survey, bench/coverage_ceiling.py and test_out_of_reach_target_is_explained)
     "cgal_man.stl": ({"scale": 30.0}, 0.93),
     "eth_bigben.stl": ({}, TARGET),
     "eth_hoa_hakanaia.stl": ({}, TARGET),
@@ -113,3 +113,38 @@ def test_recount_engines_agree_on_big_ben(meshes_dir):
     b = recount_visible(mesh, pos, dirs, 120.0, 30.0, engine="numpy")
     assert abs(int(a.sum()) - int(b.sum())) <= 3
     assert abs(int(b.sum()) - doc["stats"]["covered_facets"]) <= 3
+
+
+def test_out_of_reach_target_is_explained(meshes_dir):
+    """cgal_man falls short of its target: the plan says why (its sight survey) and how much is in sight
+    at all, and an independent search of a sample of the unseen facets agrees that the target is out of
+    reach and that the plan comes within about a point of what is."""
+    params = CASES["cgal_man.stl"][0]
+    doc = planner_core.plan(MESHES / "cgal_man.stl", params).to_json()
+    stats, eff = doc["stats"], doc["params"]
+    survey = stats["sight_survey"]
+    assert stats["coverage_inspectable"] < eff["coverage_target"]
+    assert survey["no_room"] + survey["hidden"] + survey["unsafe"] + survey["in_sight"] == pytest.approx(survey["unseen"], abs=4)
+    assert stats["coverage_in_sight"] < eff["coverage_target"]
+    message = next(w for w in stats["warnings"] if w.startswith("coverage of inspectable facets"))
+    assert "recesses too narrow for safe_distance" in message and "out of reach" in message
+
+    mesh = _loaded_as_planner_sees(MESHES / "cgal_man.stl", params["scale"])
+    covered = recount_visible(mesh, [v["position"] for v in doc["viewpoints"]],
+                              [v["direction"] for v in doc["viewpoints"]], eff["fov_deg"], eff["max_range"])
+    # inspectable, independently: not resting on the ground and not facing it below the flyable floor
+    ground, safe = eff["ground_z"], eff["safe_distance"]
+    tri = mesh.vertices[mesh.faces]
+    top = tri[:, :, 2].max(axis=1)
+    assert mesh.is_winding_consistent and mesh.volume > 0   # so its face normals point out
+    facing_down = mesh.face_normals[:, 2] < -0.5
+    inspectable = ~((top <= ground + 1e-3 * np.max(mesh.extents)) | ((top < ground + safe) & facing_down))
+    unseen = np.nonzero(inspectable & ~covered)[0]
+    rng = np.random.default_rng(7)
+    sample = rng.choice(unseen, 60, replace=False)
+    search = SightSearch(mesh, FclClearance(mesh), safe, ground, eff["fov_deg"], eff["max_range"])
+    in_sight = sum(search.sees(int(f), rng) for f in sample)
+    n_insp = int(inspectable.sum())
+    ceiling = (int((covered & inspectable).sum()) + in_sight / len(sample) * len(unseen)) / n_insp
+    assert ceiling < eff["coverage_target"], f"an independent search puts {ceiling:.3f} in sight"
+    assert stats["coverage_inspectable"] >= ceiling - 0.015, (stats["coverage_inspectable"], ceiling)
