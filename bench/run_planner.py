@@ -1,7 +1,8 @@
 """`make bench`: the planner benchmark. Each case in a fresh process (so peak memory is its own),
 median of 3 warm runs; writes bench/results/planner.md and planner.json.
 
-This machine has 2 shared, noisy cores: compare ratios within one run, not across runs.
+This machine has 2 shared, noisy cores: compare ratios within one run, not across runs; the machine
+reference (bench/machine_reference.py, a fixed workload timed at the start) relates runs of different days.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ COMMAND = "make bench  (python -m bench.run_planner)"
 
 def main(argv: list[str]) -> int:
     names = argv or case_names()
+    ref = subprocess.run([sys.executable, "-m", "bench.machine_reference"], capture_output=True, text=True, check=True)
+    reference = json.loads(ref.stdout.strip().splitlines()[-1])
     rows = []
     for name in names:
         repeats = "1" if name == "bunny_500k" else "3"
@@ -38,6 +41,7 @@ def main(argv: list[str]) -> int:
     meta = {"command": COMMAND, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "machine": f"{platform.machine()}, {platform.python_version()}, 2 shared cores",
             "load_average_at_end": [round(x, 2) for x in os.getloadavg()],
+            "machine_reference_s": reference,
             "paper_table4_bigben": PAPER_BIGBEN}
     (RESULTS / "planner.json").write_text(json.dumps({"meta": meta, "cases": rows}, indent=1))
     (RESULTS / "planner.md").write_text(_markdown(meta, rows))
@@ -47,11 +51,14 @@ def main(argv: list[str]) -> int:
 def _markdown(meta, rows) -> str:
     out = [f"# Planner benchmark\n", f"Command: `{meta['command']}` on {meta['date']} ({meta['machine']}).",
            "Median of 3 warm runs in a fresh process per case (bunny_500k: 1 run); peak RSS of that process.",
+           "Machine reference at the start (`python -m bench.machine_reference`, the same fixed work on every run: "
+           "divide by it to compare runs of different days): "
+           + ", ".join(f"{k} {v}" for k, v in meta.get("machine_reference_s", {}).items()) + ".",
            "Coverage: facets seen / all facets as loaded (the paper's measure); inspectable leaves out facets "
            "resting on or facing the ground below the lowest flyable altitude.\n",
            "| mesh | triangles | viewpoints | coverage | inspectable | area | path m | min clearance m | detours | time s | "
-           "occupancy | skeleton | viewpoints | safety | visibility | route | coverage | stats | vis ms/vp/100k | peak MB |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "occupancy | skeleton | viewpoints | safety | visibility | route | coverage | sight survey | stats | vis ms/vp/100k | peak MB |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:
             out.append(f"| {r['mesh']} | failed: {r['error']} |")
@@ -60,7 +67,7 @@ def _markdown(meta, rows) -> str:
         out.append(
             f"| {r['mesh']} | {r['triangles']} | {r['viewpoints']} | {r['coverage']:.4f} | {r['coverage_inspectable']:.4f} | "
             f"{r['coverage_area']:.4f} | {r['path_length']:.1f} | {r['min_clearance']:.2f} | {r['detours']} | {r['time_s']:.2f} | "
-            + " | ".join(f"{st.get(k, 0.0):.3f}" for k in ("occupancy", "skeleton", "viewpoints", "safety", "visibility", "route", "coverage", "stats"))
+            + " | ".join(f"{st.get(k, 0.0):.3f}" for k in ("occupancy", "skeleton", "viewpoints", "safety", "visibility", "route", "coverage", "sight_survey", "stats"))
             + f" | {r['visibility_ms_per_viewpoint_per_100k']:.2f} | {r['peak_rss_mb']:.0f} |")
     paper = next((r for r in rows if r.get("mesh") == "paper_bigben" and "error" not in r), None)
     if paper:
