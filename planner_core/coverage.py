@@ -238,12 +238,15 @@ def fill_gaps(covered: np.ndarray, eligible: np.ndarray, target: float, vis: Vis
     return Viewpoints.concat(added), added_seen, rounds
 
 
-def prune_route(stops: list, seen_of, n_facets: int, safety: SafetyModel) -> tuple[list, int]:
+def prune_route(stops: list, seen_of, n_facets: int, safety: SafetyModel,
+                any_bypass: bool = False) -> tuple[list, int]:
     """Drop route stops that add nothing: a viewpoint every one of whose facets another kept
-    viewpoint also sees, or a bare connection point, but only where the straight bypass from its
-    predecessor to its successor is certified safe (pruning never creates a detour). The stop
-    whose removal shortens the path most goes first (a lazy max-heap of savings).
-    Returns (stops, viewpoints removed)."""
+    viewpoint also sees, or a bare connection point. By default only where the straight bypass from
+    its predecessor to its successor is certified safe (pruning never creates a detour); with
+    `any_bypass`, whatever the bypass, leaving its certification (or detour) to the route's
+    finalize: in racks of plates the kept redundant stops are most of the path (aco_model1: 600
+    viewpoints of which 530 see nothing of their own). The stop whose removal shortens the path
+    most goes first (a lazy max-heap of savings). Returns (stops, viewpoints removed)."""
     n = len(stops)
     if n < 3:
         return stops, 0
@@ -282,7 +285,7 @@ def prune_route(stops: list, seen_of, n_facets: int, safety: SafetyModel) -> tup
         if removed[j] or ver != version[j] or not redundant(j):
             continue
         a, b = prev[j], nxt[j]
-        if a >= 0 and b >= 0 and not safety.segments_clear(pts[a][None], pts[b][None])[0]:
+        if not any_bypass and a >= 0 and b >= 0 and not safety.segments_clear(pts[a][None], pts[b][None])[0]:
             continue
         if stops[j].vp is not None:
             counts[seen_of(stops[j].vp)] -= 1

@@ -14,7 +14,7 @@ from .load import LoadedMesh, load_mesh
 from .occupancy import auto_voxel_size, build_occupancy, longest_edges, oriented_facets
 from .params import PlanParams
 from .raycast import RayCaster
-from .route import DetourPlanner, RouteBuilder, Stop, cheapest_insertion, finalize, untangle
+from .route import DetourPlanner, RouteBuilder, Stop, cheapest_insertion, estimated_length, finalize, untangle
 from .safety import SafetyModel
 from .skeleton import extract_skeleton
 from .sorties import clear_takeoff, make_connect, sorties_json, sorties_stats, split_sorties
@@ -199,8 +199,16 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
             stops.insert(cheapest_insertion(stops, pool.vps.position[idx]), Stop(int(idx), pool.vps.position[idx]))
     if inspectable_share(covered) < params.coverage_target and time.perf_counter() >= deadline:
         warnings.append(f"gap filling stopped at its time budget ({params.gap_fill_time_s:g} s)")
-    stops, n_pruned = prune_route(stops, lambda i: pool.seen[i], n_facets, safety)
-    stops, counters["untangle_moves"] = untangle(stops, safety)
+    # two prunings, each untangled; the shorter by its estimated length is flown (strict on a tie):
+    # keeping only certified bypasses wins on towers with hollows (fg_coolingtower 2671 m against
+    # 3167 m), any bypass on racks of plates (aco_model1 2280 m against 5626 m)
+    tried = []
+    for any_bypass in (False, True):
+        kept, n_pruned = prune_route(stops, lambda i: pool.seen[i], n_facets, safety, any_bypass=any_bypass)
+        kept, moves = untangle(kept, safety)
+        tried.append((estimated_length(kept, safety), any_bypass, kept, n_pruned, moves))
+    _, any_bypass, stops, n_pruned, counters["untangle_moves"] = min(tried, key=lambda t: (t[0], t[1]))
+    counters["pruned_any_bypass"] = int(any_bypass)
     counters["gap_fill_viewpoints"] = len(gap_vps)
     counters["pruned"] = n_pruned
     done("coverage")

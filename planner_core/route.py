@@ -408,6 +408,16 @@ UNTANGLE_NEIGHBOURS = 16         # a new edge joins a stop to one of its nearest
 UNTANGLE_MAX_ROUNDS = 4000       # rounds at most (each makes a move or certifies new edges)
 
 
+def estimated_length(stops: list[Stop], safety: SafetyModel) -> float:
+    """The route's length before its detours are planned: certified straight edges at their length,
+    the others at UNSAFE_EDGE_FACTOR times it (untangle's cost model)."""
+    if len(stops) < 2:
+        return 0.0
+    pts = np.array([s.point for s in stops])
+    seg = np.linalg.norm(pts[1:] - pts[:-1], axis=1)
+    return float(np.where(safety.segments_clear(pts[:-1], pts[1:]), seg, UNSAFE_EDGE_FACTOR * seg).sum())
+
+
 def untangle(stops: list[Stop], safety: SafetyModel) -> tuple[list[Stop], int]:
     """2-opt on the stop order, beyond the paper: reverse a stretch of the route where that shortens
     it and both new edges are certified safe as straight segments. The spiral order stays where it is

@@ -296,3 +296,25 @@ def test_untangle_shortens_a_scrambled_orbit_with_certified_edges_only(tower_cle
         t = np.linspace(0.0, 1.0, 200)[:, None]
         samples = a.point + t * (b.point - a.point)
         assert min(ref.point_distance(p) for p in samples) >= safety.safe_distance - 1e-3
+
+
+def test_pruning_keeps_a_redundant_stop_whose_bypass_crosses_the_tower_unless_told(tower_clearance):
+    """Stops a, j, b around the tower, j's facets all seen by a and b. The bypass a -> b passes through
+    the tower (fcl says so): the default pruning keeps j, any_bypass drops it (its detour is left to
+    the route's finalize). A stop whose bypass is clear goes either way."""
+    from planner_core.coverage import prune_route
+    from planner_core.route import Stop
+    occ, safety, ref = tower_clearance
+    a, j, b = np.array([10.0, 0, 20]), np.array([0, 10.0, 20]), np.array([-10.0, 0, 20])
+    assert ref.segment_collides(a, b, safety.safe_distance)
+    seen = {0: np.array([1, 2]), 1: np.array([2]), 2: np.array([3])}
+    stops = [Stop(0, a), Stop(1, j), Stop(2, b)]
+    kept, removed = prune_route(stops, seen.__getitem__, 4, safety)
+    assert [s.vp for s in kept] == [0, 1, 2] and removed == 0
+    kept, removed = prune_route(stops, seen.__getitem__, 4, safety, any_bypass=True)
+    assert [s.vp for s in kept] == [0, 2] and removed == 1
+    # the same redundant stop beside a clear bypass goes by default too
+    a2, j2, b2 = np.array([10.0, 0, 20]), np.array([12.0, 3.0, 20]), np.array([10.0, 6.0, 20])
+    assert not ref.segment_collides(a2, b2, safety.safe_distance)
+    kept, removed = prune_route([Stop(0, a2), Stop(1, j2), Stop(2, b2)], seen.__getitem__, 4, safety)
+    assert [s.vp for s in kept] == [0, 2] and removed == 1
