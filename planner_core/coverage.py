@@ -55,7 +55,7 @@ def gap_candidates(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel,
 
 
 # how far the sight search got for a facet: the last test some candidate position of it passed
-NO_ROOM, HIDDEN, UNSAFE, IN_SIGHT = 0, 1, 2, 3
+NO_ROOM, OUT_OF_VIEW, HIDDEN, UNSAFE, IN_SIGHT = 0, 1, 2, 3, 4
 
 
 def sight_search(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel, view_distance: float,
@@ -71,9 +71,10 @@ def sight_search(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel, v
     to `per_facet` of them per facet, farthest first, go to the greedy choice.
 
     Also returns, per aimed facet, how far its search got: NO_ROOM (no position on a free line of
-    sight keeps safe_distance from the hit that ends it), HIDDEN (positions with room, but from none
-    are all three corners in range, in the cone and unoccluded), UNSAFE (corners seen, but every such
-    position fails the clearance test) or IN_SIGHT (a candidate was found)."""
+    sight keeps safe_distance from the hit that ends it), OUT_OF_VIEW (positions with room, but from
+    none are all three corners within max_range and the cone), HIDDEN (from those that have them, a
+    corner is occluded), UNSAFE (corners seen, but every such position fails the clearance test) or
+    IN_SIGHT (a candidate was found)."""
     V, F = vis.vertices, vis.faces
     tri = V[F[aimed]]
     centre = tri.mean(axis=1)
@@ -94,7 +95,7 @@ def sight_search(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel, v
     reached = np.full(m, NO_ROOM, np.int8)
     if len(fi) == 0:
         return Viewpoints.empty(), reached
-    reached[fi] = HIDDEN   # room on some line of sight; what follows is whether the corners are seen
+    reached[fi] = OUT_OF_VIEW   # room on some line of sight; next: all three corners in one view
     pos = centre[fi] + dirs[fi, ri] * dists[di][:, None]
     aim = -dirs[fi, ri]
     rel = tri[fi] - pos[:, None]
@@ -102,6 +103,7 @@ def sight_search(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel, v
     along = np.einsum("kij,kj->ki", rel, aim)
     inside = np.all((dist_v <= vis.max_range) & (along >= vis.cos_half * dist_v), axis=1)
     fi, ri, di, pos, aim = fi[inside], ri[inside], di[inside], pos[inside], aim[inside]
+    reached[fi] = HIDDEN
     # farther first (a wider view, nearer the spiral), the normal ray first among equals (the wall view
     # the spiral would have taken), at random otherwise; the cheap test first: corner rays (3 per position,
     # on the best two positions of each ray) before the exact clearance, measured on a few per facet only
@@ -150,9 +152,10 @@ def sight_survey(unseen: np.ndarray, vis: VisibilityModel, safety: SafetyModel, 
             _, got = sight_search(searched[part], vis, safety, view_distance, rng, n_directions, SURVEY_TRIALS)
             reached[part] = np.maximum(reached[part], got)
         todo = todo[reached[todo] != IN_SIGHT]
-    counts = np.bincount(reached, minlength=4) * (len(unseen) / max(1, len(searched)))
+    counts = np.bincount(reached, minlength=5) * (len(unseen) / max(1, len(searched)))
     return {"unseen": int(len(unseen)), "searched": int(len(searched)), "no_room": int(round(counts[NO_ROOM])),
-            "hidden": int(round(counts[HIDDEN])), "unsafe": int(round(counts[UNSAFE])),
+            "out_of_view": int(round(counts[OUT_OF_VIEW])), "hidden": int(round(counts[HIDDEN])),
+            "unsafe": int(round(counts[UNSAFE])),
             "in_sight": int(round(counts[IN_SIGHT]))}
 
 

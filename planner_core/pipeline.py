@@ -82,9 +82,13 @@ def _survey_message(survey: dict, params: PlanParams, coverage: float, n_inspect
         parts.append(f"{est}{survey['no_room']} lie in recesses too narrow for safe_distance: every line of sight out "
                      f"of them meets the structure within about {2.25 * params.safe_distance:g} m (a smaller "
                      "safe_distance reaches into them)")
+    if survey["out_of_view"]:
+        parts.append(f"{est}{survey['out_of_view']} never have all three corners within max_range "
+                     f"({params.effective_max_range:g} m) and the {params.fov_deg:g} degree view from an open position "
+                     "(long thin facets: a subdivided mesh, a wider fov_deg or a longer max_range reaches them)")
     if survey["hidden"]:
-        parts.append(f"{est}{survey['hidden']} have, from every open position, a corner hidden or not all three "
-                     f"corners within max_range and the {params.fov_deg:g} degree view")
+        parts.append(f"{est}{survey['hidden']} have a corner hidden from every open position that has them in view "
+                     "(behind or inside another part)")
     if survey["unsafe"]:
         parts.append(f"{est}{survey['unsafe']} are seen only from positions closer than safe_distance to another "
                      "part or below the lowest flyable altitude")

@@ -124,7 +124,8 @@ def test_out_of_reach_target_is_explained(meshes_dir):
     stats, eff = doc["stats"], doc["params"]
     survey = stats["sight_survey"]
     assert stats["coverage_inspectable"] < eff["coverage_target"]
-    assert survey["no_room"] + survey["hidden"] + survey["unsafe"] + survey["in_sight"] == pytest.approx(survey["unseen"], abs=4)
+    parts = ("no_room", "out_of_view", "hidden", "unsafe", "in_sight")
+    assert sum(survey[k] for k in parts) == pytest.approx(survey["unseen"], abs=5)
     assert stats["coverage_in_sight"] < eff["coverage_target"]
     message = next(w for w in stats["warnings"] if w.startswith("coverage of inspectable facets"))
     assert "recesses too narrow for safe_distance" in message and "out of reach" in message
