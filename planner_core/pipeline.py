@@ -80,8 +80,8 @@ def _survey_message(survey: dict, params: PlanParams, coverage: float, n_inspect
     parts = []
     if survey["no_room"]:
         parts.append(f"{est}{survey['no_room']} lie in recesses too narrow for safe_distance: every line of sight out "
-                     f"of them meets the structure within about {2.25 * params.safe_distance:g} m (a smaller "
-                     "safe_distance reaches into them)")
+                     f"of them meets the structure within about {2.25 * params.safe_distance:g} m (only a smaller "
+                     "safe_distance could reach into them)")
     if survey["out_of_view"]:
         parts.append(f"{est}{survey['out_of_view']} never have all three corners within max_range "
                      f"({params.effective_max_range:g} m) and the {params.fov_deg:g} degree view from an open position "
