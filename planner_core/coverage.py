@@ -170,10 +170,12 @@ def _best_per_group(group: np.ndarray, most: int, priority: np.ndarray) -> np.nd
 
 
 def fill_gaps(covered: np.ndarray, eligible: np.ndarray, target: float, vis: VisibilityModel, safety: SafetyModel,
-              view_distance: float, deadline: float, seed: int = 0) -> tuple[Viewpoints, list[np.ndarray], int]:
+              view_distance: float, deadline: float, seed: int = 0,
+              reachable=None) -> tuple[Viewpoints, list[np.ndarray], int]:
     """Greedy gap filling until the covered share of the `eligible` facets reaches `target`.
-    `covered` (bool per facet) is updated in place. Returns the added viewpoints, their facet lists
-    and how many rounds ran."""
+    `covered` (bool per facet) is updated in place; `reachable` (points -> bool), when given, keeps
+    only candidates the route can reach. Returns the added viewpoints, their facet lists and how many
+    rounds ran."""
     rng = np.random.default_rng(seed)
     n_eligible = max(1, int(eligible.sum()))
 
@@ -214,6 +216,8 @@ def fill_gaps(covered: np.ndarray, eligible: np.ndarray, target: float, vis: Vis
         searches[pick] += 1
         before = int((covered & eligible).sum())
         cand = gap_candidates(pick, vis, safety, view_distance, rng, n_directions)
+        if reachable is not None and len(cand):
+            cand = cand.take(np.nonzero(reachable(cand.position))[0])
         if len(cand) == 0:
             stale += 1
             continue

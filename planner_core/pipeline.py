@@ -237,8 +237,10 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
         if inspectable_share(covered) >= params.coverage_target:
             break
         deadline = time.perf_counter() + params.gap_fill_time_s / 2.0
+        # this time only where the route can reach: the dropped ones were in pockets no detour joins
         gap_vps, gap_seen, _ = fill_gaps(covered, inspectable, params.coverage_target, vis, safety,
-                                         params.view_distance, deadline, seed=1)
+                                         params.view_distance, deadline, seed=1,
+                                         reachable=detours.reachable_from(stops[0].point))
         for idx in pool.add(gap_vps, gap_seen):
             stops.insert(cheapest_insertion(stops, pool.vps.position[idx]), Stop(int(idx), pool.vps.position[idx]))
         counters["gap_fill_viewpoints"] += len(gap_vps)

@@ -280,6 +280,24 @@ class DetourPlanner:
                 return m[None]
         return None
 
+    def reachable_from(self, origin: np.ndarray):
+        """A test of points: True where the grid's free space joins the point to `origin` (a pocket
+        between legs or under a tank that no detour reaches is False)."""
+        if self.free is None:
+            self._build()
+        start = self._anchor(np.asarray(origin, dtype=np.float64))
+        if start is None:
+            return lambda points: np.ones(len(points), bool)
+        comp = self.component[start]
+
+        def test(points: np.ndarray) -> np.ndarray:
+            out = np.zeros(len(points), bool)
+            for k, p in enumerate(points):
+                c = self._anchor(p)
+                out[k] = c is not None and self.component[c] == comp
+            return out
+        return test
+
     def find(self, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
         """Intermediate waypoints (k, 3) of a safe polyline a -> ... -> b, or None."""
         if self.searches_left <= 0 or (self.deadline is not None and time.perf_counter() > self.deadline):

@@ -32,7 +32,7 @@ CASES = {
     "fg_coolingtower.stl": ({}, 0.65),                # open thick-walled shell: much of the inner wall is not reached
     "fg_water_tower.stl": ({}, TARGET),
     "npm_bunny.stl": ({"scale": 3.0}, TARGET),
-    "osrf_water_tower.stl": ({}, 0.58),               # 53 overlapping bodies, thin braces
+    "osrf_water_tower.stl": ({}, 0.61),               # 53 overlapping bodies, thin braces; 0.623
 }
 SYNTHETIC = {
     "tower": synthetic.tower,
