@@ -12,6 +12,7 @@ import io
 import json
 import os
 import struct
+from urllib.parse import unquote
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -116,17 +117,24 @@ def load_mesh(source: bytes | str | os.PathLike | trimesh.Trimesh, params: PlanP
         faces = np.asarray(source.faces, dtype=np.int64)
         digest = hashlib.sha256(vertices.tobytes() + faces.tobytes()).hexdigest()
     else:
+        folder = None   # where a .gltf's buffer files are (a file on disk; an upload has none)
         if isinstance(source, (str, os.PathLike)):
             filename = filename or os.path.basename(os.fspath(source))
+            folder = os.path.dirname(os.path.abspath(os.fspath(source)))
             with open(source, "rb") as fh:
                 data = fh.read()
         else:
             data = bytes(source)
         if not data.strip():
             raise MeshError("the mesh file is empty", code="mesh_empty")
-        digest = hashlib.sha256(data).hexdigest()
         ftype = detect_format(data, filename)
-        vertices, faces = _parse(data, ftype, params.max_triangles)
+        hasher = hashlib.sha256(data)
+        if ftype == "gltf" and folder is not None:
+            for path in _external_buffers(data, folder):   # the geometry is in them: the digest covers them
+                with open(path, "rb") as fh:
+                    hasher.update(fh.read())
+        digest = hasher.hexdigest()
+        vertices, faces = _parse(data, ftype, params.max_triangles, folder)
 
     if len(faces) == 0 or len(vertices) == 0:
         raise MeshError("the mesh has no triangles", code="mesh_empty")
@@ -227,11 +235,35 @@ def _check_gltf_size(data: bytes, ftype: str, max_triangles: int) -> None:
                         details={"triangles": total, "max_triangles": max_triangles})
 
 
-def _parse(data: bytes, ftype: str, max_triangles: int) -> tuple[np.ndarray, np.ndarray]:
+def _external_buffers(data: bytes, folder: str | None) -> list[str]:
+    """A .gltf names its buffers and images by URI: files beside it (trimesh's own export writes them
+    so) or embedded data: URIs. Without the folder (an upload) or with a file missing, say which."""
+    doc = _gltf_json(data, "gltf")
+    if not isinstance(doc, dict):
+        return []
+    uris = [b.get("uri") for b in (doc.get("buffers") or []) if isinstance(b, dict)]
+    external = [u for u in uris if isinstance(u, str) and not u.startswith("data:")]
+    if not external:
+        return []
+    if folder is None:
+        raise MeshError(f"the glTF file refers to buffer files beside it ({', '.join(external[:3])}), which were not "
+                        "sent: send a .glb, or a .gltf with embedded buffers", code="mesh_external_files",
+                        details={"files": external})
+    missing = [u for u in external if not os.path.isfile(os.path.join(folder, unquote(u)))]
+    if missing:
+        raise MeshError(f"the glTF file's buffer files are not beside it: {', '.join(missing[:3])}",
+                        code="mesh_external_files", details={"files": missing})
+    return [os.path.join(folder, unquote(u)) for u in external]
+
+
+def _parse(data: bytes, ftype: str, max_triangles: int, folder: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     if ftype in ("glb", "gltf"):
         _check_gltf_size(data, ftype, max_triangles)
+    if ftype == "gltf":
+        _external_buffers(data, folder)   # raises when they cannot be read
+    resolver = trimesh.resolvers.FilePathResolver(folder) if folder is not None and ftype == "gltf" else None
     try:
-        loaded = trimesh.load(io.BytesIO(data), file_type=ftype, force=None, process=False)
+        loaded = trimesh.load(io.BytesIO(data), file_type=ftype, force=None, process=False, resolver=resolver)
     except MeshError:
         raise
     except IndexError as exc:   # OBJ (and PLY/OFF) faces naming vertices that are not there

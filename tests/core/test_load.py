@@ -86,3 +86,27 @@ def test_open_multi_part_soup_still_loads_with_a_warning(meshes_dir):
     lm = load_mesh(meshes_dir / "osrf_water_tower.stl")
     assert not lm.watertight and lm.bodies > 1
     assert any("not watertight" in w for w in lm.warnings)
+
+
+def test_gltf_with_its_buffer_files_beside_it(box, tmp_path):
+    """trimesh's own .gltf export writes the geometry into .bin files beside the JSON: read from disk
+    it loads; sent as bytes alone (an upload), or with a buffer file missing, the error names them."""
+    files = box.export(file_type="gltf")          # {"model.gltf": json, "gltf_buffer_0.bin": ..., ...}
+    for name, data in files.items():
+        (tmp_path / name).write_bytes(data)
+    lm = load_mesh(tmp_path / "model.gltf")
+    assert lm.triangles == 12 and np.allclose(lm.surface.bounds, box.bounds, atol=1e-5)
+    with pytest.raises(MeshError) as err:
+        load_mesh(files["model.gltf"], filename="model.gltf")
+    assert err.value.code == "mesh_external_files" and "send a .glb" in err.value.message
+    buffers = sorted(n for n in files if n.endswith(".bin"))
+    (tmp_path / buffers[0]).unlink()
+    with pytest.raises(MeshError) as err:
+        load_mesh(tmp_path / "model.gltf")
+    assert err.value.code == "mesh_external_files" and buffers[0] in err.value.message
+
+
+def test_gltf_with_embedded_buffers_loads_from_bytes(box):
+    data = trimesh.exchange.gltf.export_gltf(trimesh.Scene(box), embed_buffers=True)["model.gltf"]
+    lm = load_mesh(data, filename="model.gltf")
+    assert lm.triangles == 12
