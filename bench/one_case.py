@@ -15,10 +15,16 @@ from bench.cases import build
 
 def main(name: str, repeats: int) -> None:
     mesh, params = build(name)
-    loaded = planner_core.load_mesh(mesh, planner_core.PlanParams(**params))
+    # the load stage from the file's bytes (binary STL), as a user's file is read: timed apart, so the
+    # plan's stage times below are of the planner alone
+    data = mesh.export(file_type="stl")
+    loaded = planner_core.load_mesh(data, planner_core.PlanParams(**params), filename="mesh.stl")
     planner_core.plan(loaded, params)  # warm-up: imports, first-call allocations
-    totals, stages, plan = [], [], None
+    totals, loads, stages, plan = [], [], [], None
     for _ in range(repeats):
+        t = time.perf_counter()
+        loaded = planner_core.load_mesh(data, planner_core.PlanParams(**params), filename="mesh.stl")
+        loads.append(time.perf_counter() - t)
         t = time.perf_counter()
         plan = planner_core.plan(loaded, params)
         totals.append(time.perf_counter() - t)
@@ -31,6 +37,8 @@ def main(name: str, repeats: int) -> None:
         "viewpoints": s["viewpoints"], "path_length": s["path_length"], "min_clearance": s["min_clearance"],
         "detours": s["detours"], "unreachable_dropped": s["unreachable_dropped"], "sorties": s.get("sorties"),
         "time_s": statistics.median(totals), "times_s": totals,
+        "load_s": statistics.median(loads),
+        "load_and_plan_s": statistics.median(a + b for a, b in zip(loads, totals)),
         "stages_s": {k: statistics.median(st.get(k, 0.0) for st in stages) for k in keys},
         "rays_cast": s["rays_cast"],
         "visibility_ms_per_viewpoint_per_100k": (

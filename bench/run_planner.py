@@ -50,15 +50,17 @@ def main(argv: list[str]) -> int:
 
 def _markdown(meta, rows) -> str:
     out = [f"# Planner benchmark\n", f"Command: `{meta['command']}` on {meta['date']} ({meta['machine']}).",
-           "Median of 3 warm runs in a fresh process per case (bunny_500k: 1 run); peak RSS of that process.",
+           "Median of 3 warm runs in a fresh process per case (bunny_500k: 1 run); peak RSS of that process. "
+           "load s: reading and repairing the mesh from binary STL bytes; time s and the stage columns: the plan "
+           "from the loaded mesh; the size targets are judged on the two together.",
            "Machine reference at the start (`python -m bench.machine_reference`, the same fixed work on every run: "
            "divide by it to compare runs of different days): "
            + ", ".join(f"{k} {v}" for k, v in meta.get("machine_reference_s", {}).items()) + ".",
            "Coverage: facets seen / all facets as loaded (the paper's measure); inspectable leaves out facets "
            "resting on or facing the ground below the lowest flyable altitude.\n",
-           "| mesh | triangles | viewpoints | coverage | inspectable | area | path m | min clearance m | detours | time s | "
+           "| mesh | triangles | viewpoints | coverage | inspectable | area | path m | min clearance m | detours | load s | time s | "
            "occupancy | skeleton | viewpoints | safety | visibility | route | coverage | sight survey | stats | vis ms/vp/100k | peak MB |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:
             out.append(f"| {r['mesh']} | failed: {r['error']} |")
@@ -66,7 +68,7 @@ def _markdown(meta, rows) -> str:
         st = r["stages_s"]
         out.append(
             f"| {r['mesh']} | {r['triangles']} | {r['viewpoints']} | {r['coverage']:.4f} | {r['coverage_inspectable']:.4f} | "
-            f"{r['coverage_area']:.4f} | {r['path_length']:.1f} | {r['min_clearance']:.2f} | {r['detours']} | {r['time_s']:.2f} | "
+            f"{r['coverage_area']:.4f} | {r['path_length']:.1f} | {r['min_clearance']:.2f} | {r['detours']} | {r.get('load_s', 0.0):.2f} | {r['time_s']:.2f} | "
             + " | ".join(f"{st.get(k, 0.0):.3f}" for k in ("occupancy", "skeleton", "viewpoints", "safety", "visibility", "route", "coverage", "sight_survey", "stats"))
             + f" | {r['visibility_ms_per_viewpoint_per_100k']:.2f} | {r['peak_rss_mb']:.0f} |")
     paper = next((r for r in rows if r.get("mesh") == "paper_bigben" and "error" not in r), None)
@@ -85,14 +87,16 @@ def _markdown(meta, rows) -> str:
 
     if "sample_tower_two_arms" in by:
         r = by["sample_tower_two_arms"]
-        check("<= 0.5 s for 20k triangles (sample)", r["time_s"] <= 0.5, f"{r['time_s']:.2f} s ({r['triangles']} triangles)")
+        check("<= 0.5 s for 20k triangles (sample), load + plan", r["load_and_plan_s"] <= 0.5,
+              f"{r['load_and_plan_s']:.2f} s ({r['triangles']} triangles; plan {r['time_s']:.2f} s)")
     if "bunny_100k" in by:
         r = by["bunny_100k"]
-        check("<= 1.5 s for 100k triangles", r["time_s"] <= 1.5, f"{r['time_s']:.2f} s")
+        check("<= 1.5 s for 100k triangles, load + plan", r["load_and_plan_s"] <= 1.5,
+              f"{r['load_and_plan_s']:.2f} s (plan {r['time_s']:.2f} s)")
     if "bunny_500k" in by:
         r = by["bunny_500k"]
-        check("<= 6 s and <= 2 GB for 500k triangles", r["time_s"] <= 6 and r["peak_rss_mb"] <= 2048,
-              f"{r['time_s']:.2f} s, {r['peak_rss_mb']:.0f} MB")
+        check("<= 6 s and <= 2 GB for 500k triangles, load + plan", r["load_and_plan_s"] <= 6 and r["peak_rss_mb"] <= 2048,
+              f"{r['load_and_plan_s']:.2f} s (plan {r['time_s']:.2f} s), {r['peak_rss_mb']:.0f} MB")
     # per 100k facets is a rate: on small meshes the fixed cost per viewpoint dominates, so meshes of 20k+
     worst = max((r["visibility_ms_per_viewpoint_per_100k"] for r in by.values() if r["triangles"] >= 20_000), default=None)
     if worst is not None:
