@@ -318,3 +318,42 @@ def test_pruning_keeps_a_redundant_stop_whose_bypass_crosses_the_tower_unless_to
     assert not ref.segment_collides(a2, b2, safety.safe_distance)
     kept, removed = prune_route([Stop(0, a2), Stop(1, j2), Stop(2, b2)], seen.__getitem__, 4, safety)
     assert [s.vp for s in kept] == [0, 2] and removed == 1
+
+
+def test_unsafe_branch_entry_turns_the_start_angle_by_10_degrees_until_safe(tower_clearance):
+    """Paper 3.3.2: a branch whose first viewpoint cannot be reached straight from where the route is
+    gets its theta_start turned by 10 degrees and its viewpoints regenerated, until the entry segment
+    is safe. Here the branch's spiral starts behind the tower (the entry chord crosses it, by fcl);
+    each turn moves it 10 degrees round, and the route takes the first turn whose entry is clear."""
+    from planner_core.route import RETRY_STEP_DEG, RouteBuilder
+    from planner_core.types import Skeleton, Viewpoints
+    occ, safety, ref = tower_clearance
+    here = np.array([8.0, 0.0, 20.0])
+    sk = Skeleton(curves=[np.array([[0, 0, 20.0], [0, 0, 30.0]])], nodes=np.array([[0, 0, 20.0], [0, 0, 30.0]]),
+                  curve_nodes=np.array([[0, 1]]))
+    state = {"offset": 0.0, "calls": []}
+
+    def pool():
+        # five viewpoints on a 8 m ring, the first at 180 + offset degrees (opposite `here`)
+        ang = np.radians(180.0 + state["offset"] + 40.0 * np.arange(5))
+        pos = np.column_stack([8 * np.cos(ang), 8 * np.sin(ang), np.linspace(20, 28, 5)])
+        vps = Viewpoints(pos, -pos / np.linalg.norm(pos, axis=1, keepdims=True), np.zeros((5, 3)),
+                         np.zeros(5, int), np.arange(5, dtype=float), np.ones(5, int))
+        return vps, np.ones(5, bool)
+
+    def regenerate(c, offset_deg):
+        state["calls"].append(offset_deg)
+        state["offset"] = offset_deg
+        return True
+
+    builder = RouteBuilder(sk, safety, 20.0, regenerate=regenerate)
+    out, back = builder._enter(0, [type("S", (), {"point": here})()], pool)
+    calls = state["calls"]
+    assert calls and calls == [RETRY_STEP_DEG * (k + 1) for k in range(len(calls))]
+    assert out[0] == 0   # one spiral (side +1): entered at its first viewpoint
+    entry = pool()[0].position[0]
+    assert not ref.segment_collides(here, entry, safety.safe_distance)
+    # the start before the last turn still crossed the tower
+    state["offset"] = calls[-2] if len(calls) > 1 else 0.0
+    assert ref.segment_collides(here, pool()[0].position[0], safety.safe_distance)
+    assert builder.retries[0] == calls[-1]
