@@ -122,6 +122,14 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
         if progress is not None:
             progress(stage, reported[0])
 
+    # within the first pass (viewpoints and their visibility, the longest stage on big meshes): the
+    # share of its ray batches done, between the skeleton's end and the viewpoints' end
+    def report_within(fraction):
+        if progress is not None and not pool.vps.position.size:
+            lo, hi = STAGE_END["skeleton"], STAGE_END["viewpoints"]
+            reported[0] = max(reported[0], lo + (hi - lo) * fraction)
+            progress("visibility", reported[0])
+
     started = clock[0]
     # 1. load
     loaded = mesh if isinstance(mesh, LoadedMesh) else load_mesh(mesh, params, filename=filename)
@@ -154,7 +162,7 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
         t0 = time.perf_counter()
         safe, info = safety.filter_viewpoints(cand, push_limit)
         t1 = time.perf_counter()
-        seen = vis.visible_facets(safe.position, safe.direction)
+        seen = vis.visible_facets(safe.position, safe.direction, on_batch=report_within)
         keep = np.array([len(s) > 0 for s in seen], bool)
         t2 = time.perf_counter()
         for k, val in (("candidates", len(cand)), ("pushed", info["pushed"]), ("unsafe_dropped", info["dropped"]),

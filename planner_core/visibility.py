@@ -70,9 +70,10 @@ class VisibilityModel:
         return ids[inside & (dist2 <= self.max_range * self.max_range) & (dist2 > 0)]
 
     def visible_facets(self, positions: np.ndarray, directions: np.ndarray,
-                       among: np.ndarray | None = None) -> list[np.ndarray]:
+                       among: np.ndarray | None = None, on_batch=None) -> list[np.ndarray]:
         """One sorted array of facet indices per viewpoint; with `among` (facet indices), only those of
-        these facets that are seen (rays are cast to their vertices only)."""
+        these facets that are seen (rays are cast to their vertices only). `on_batch(fraction done)`
+        is called after each batch of rays (progress reports on big meshes)."""
         positions = np.atleast_2d(np.asarray(positions, dtype=np.float64))
         directions = np.atleast_2d(np.asarray(directions, dtype=np.float64))
         if among is None:
@@ -94,6 +95,8 @@ class VisibilityModel:
             if queued >= RAYS_PER_BATCH or i == len(positions) - 1:
                 out += self._seen_facets(positions[start:i + 1], batch, keep)
                 start, batch, queued = i + 1, [], 0
+                if on_batch is not None:
+                    on_batch((i + 1) / len(positions))
         return out
 
     def _seen_facets(self, positions: np.ndarray, cands: list[np.ndarray], keep: np.ndarray | None) -> list[np.ndarray]:
