@@ -41,6 +41,10 @@ class PlanParams(BaseModel):
     max_range: float | None = Field(None, gt=0, le=20_000, description="Farthest visible distance, metres; default 1.5 x view_distance.")
     voxel_size: float | None = Field(None, gt=0, le=10_000, description="Occupancy voxel edge, metres; default about 1/96 of the longest side.")
     coverage_target: float = Field(0.95, ge=0, le=1, description="Fraction of the inspectable facets to cover (all but those resting on or facing the ground below the lowest flyable altitude, which no camera in the air sees); gaps are filled until it is reached, and a shortfall is explained in the warnings.")
+    route_order: Literal["shortest", "spiral"] = Field(
+        "shortest", description="`shortest`: the spiral order shortened by 2-opt and by pruning through uncertified "
+        "bypasses where that is shorter; `spiral`: the paper's order kept (viewpoints flown spiral by spiral, "
+        "consecutive photos overlapping), pruning only where the bypass is certified.")
     max_triangles: int = Field(2_000_000, ge=1, le=20_000_000, description="Largest mesh accepted, triangles.")
     ground_z: float | None = Field(None, description="Ground height in the mesh frame, metres; default the mesh's lowest point. Nothing is flown below ground_z + safe_distance.")
     gap_fill_time_s: float = Field(30.0, ge=0, le=3600, description="Most time spent on gap filling, seconds (a safety valve: gap filling normally ends on its own round limit).")

@@ -214,10 +214,11 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     # two prunings, each untangled; the shorter by its estimated length is flown (strict on a tie):
     # keeping only certified bypasses wins on towers with hollows (fg_coolingtower 2671 m against
     # 3167 m), any bypass on racks of plates (aco_model1 2280 m against 5626 m)
+    # (route_order "spiral": the paper's order, pruned through certified bypasses only)
     tried = []
-    for any_bypass in (False, True):
+    for any_bypass in ((False,) if params.route_order == "spiral" else (False, True)):
         kept, n_pruned = prune_route(stops, lambda i: pool.seen[i], n_facets, safety, any_bypass=any_bypass)
-        kept, moves = untangle(kept, safety)
+        kept, moves = untangle(kept, safety) if params.route_order == "shortest" else (kept, 0)
         tried.append((estimated_length(kept, safety), any_bypass, kept, n_pruned, moves))
     _, any_bypass, stops, n_pruned, counters["untangle_moves"] = min(tried, key=lambda t: (t[0], t[1]))
     counters["pruned_any_bypass"] = int(any_bypass)

@@ -149,3 +149,23 @@ def test_out_of_reach_target_is_explained(meshes_dir):
     ceiling = (int((covered & inspectable).sum()) + in_sight / len(sample) * len(unseen)) / n_insp
     assert ceiling < eff["coverage_target"], f"an independent search puts {ceiling:.3f} in sight"
     assert stats["coverage_inspectable"] >= ceiling - 0.015, (stats["coverage_inspectable"], ceiling)
+
+
+def test_route_order_spiral_keeps_the_papers_order():
+    """route_order "spiral" flies each skeleton curve's viewpoints together (a branch's two spirals
+    at most split by its children), safely; "shortest" may interleave them, and is shorter here."""
+    mesh = synthetic.tower_two_arms()
+    docs = {o: planner_core.plan(mesh, {"route_order": o}).to_json() for o in ("spiral", "shortest")}
+    for doc in docs.values():
+        why = clearance_violation(FclClearance(mesh), check_plan_document(doc, mesh)["path"],
+                                  doc["params"]["safe_distance"], doc["params"]["ground_z"])
+        assert why is None, why
+    doc = docs["spiral"]
+    curves = [doc["viewpoints"][i]["curve"] for i in doc["path_viewpoints"] if i is not None]
+    curves = [c for c in curves if c >= 0]   # gap-filling viewpoints belong to no curve
+    runs = 1 + sum(a != b for a, b in zip(curves, curves[1:]))
+    assert runs <= 2 * len(doc["skeleton"]["curves"]), curves
+    for c in set(curves):   # a curve's viewpoints in at most two runs: out and back
+        starts = sum(1 for k, x in enumerate(curves) if x == c and (k == 0 or curves[k - 1] != c))
+        assert starts <= 2, (c, curves)
+    assert docs["shortest"]["stats"]["path_length"] <= doc["stats"]["path_length"] + 1e-6
