@@ -42,7 +42,11 @@ def worker_lost_error(attempts: int) -> dict:
 def sweep(db, settings: Settings, publish: Callable[[str], None],
           pending: Callable[[], set[str] | None] | None = None) -> dict[str, list[str]]:
     """One pass; returns the ids it requeued, failed and republished. `pending()`: the plan ids that
-    have a message in the broker (None: unknown), so a plan waiting in a long queue is not published twice."""
+    have a message in the broker (None: unknown), so a plan waiting in a long queue is not published twice.
+
+    Each of the two steps changes its rows in one write transaction (one UPDATE ... RETURNING per kind
+    of change; statement by statement inside that transaction where the database has no UPDATE
+    RETURNING, SQLite before 3.35), then publishes."""
     now = utcnow()
     out = {"requeued": [], "failed": [], "republished": [], "still_queued": []}
     stale_start = now - timedelta(seconds=settings.plan_lease_s)
@@ -52,56 +56,72 @@ def sweep(db, settings: Settings, publish: Callable[[str], None],
                        and_(PlanRow.lease_expires_at.is_(None), PlanRow.started_at < stale_start)))
     with db.read() as conn:
         rows = conn.execute(select(PlanRow.id, PlanRow.attempts, PlanRow.worker).where(expired).limit(BATCH)).all()
-    for row in rows:
-        gone = row.attempts >= settings.plan_max_attempts
-        values = dict(worker=None, lease_expires_at=None)
-        if gone:
-            values.update(status="failed", finished_at=now, error=worker_lost_error(row.attempts))
-        else:
-            values.update(status="queued", progress_stage="requeued", progress_percent=0.0, enqueued_at=now)
+    if rows:
+        gone = [row for row in rows if row.attempts >= settings.plan_max_attempts]
+        back = [row.id for row in rows if row.attempts < settings.plan_max_attempts]
+        released = dict(worker=None, lease_expires_at=None)
         with db.write() as s:
-            changed = s.execute(update(PlanRow).where(PlanRow.id == row.id, expired).values(**values)).rowcount
-        if not changed:
-            continue       # another sweeper, or the worker itself, got there first
-        if gone:
-            log.warning("plan %s: worker %s lost it %d times: failed", row.id, row.worker, row.attempts)
-            out["failed"].append(row.id)
-        else:
-            log.warning("plan %s: lease of worker %s expired: requeued (attempt %d of %d)", row.id, row.worker,
-                        row.attempts + 1, settings.plan_max_attempts)
-            if _publish(db, publish, row.id):
-                out["requeued"].append(row.id)
+            failed = set()
+            for attempts in sorted({row.attempts for row in gone}):     # one count, normally: the maximum
+                failed |= _claim(s, [row.id for row in gone if row.attempts == attempts], expired,
+                                 dict(released, status="failed", finished_at=now, error=worker_lost_error(attempts)))
+            requeued = _claim(s, back, expired, dict(released, status="queued", progress_stage="requeued",
+                                                     progress_percent=0.0, enqueued_at=now))
+        # rows in neither set: another sweeper, or the worker itself, got there first
+        for row in rows:
+            if row.id in failed:
+                log.warning("plan %s: worker %s lost it %d times: failed", row.id, row.worker, row.attempts)
+                out["failed"].append(row.id)
+            elif row.id in requeued:
+                log.warning("plan %s: lease of worker %s expired: requeued (attempt %d of %d)", row.id, row.worker,
+                            row.attempts + 1, settings.plan_max_attempts)
+                if _publish(db, publish, [row.id]):
+                    out["requeued"].append(row.id)
 
     # queued plans whose message may be lost
     old = now - timedelta(seconds=settings.plan_requeue_after_s)
     waiting = and_(PlanRow.status == "queued", or_(PlanRow.enqueued_at.is_(None), PlanRow.enqueued_at < old))
     with db.read() as conn:
         ids = list(conn.execute(select(PlanRow.id).where(waiting).order_by(PlanRow.created_at).limit(BATCH)).scalars())
+    if not ids:
+        return out
+    with db.write() as s:
+        claimed = _claim(s, ids, waiting, dict(enqueued_at=now))
+    ids = [plan_id for plan_id in ids if plan_id in claimed]
     in_broker = (pending() if pending else None) if ids else None
-    for plan_id in ids:
-        with db.write() as s:
-            changed = s.execute(update(PlanRow).where(PlanRow.id == plan_id, waiting).values(enqueued_at=now)).rowcount
-        if changed and in_broker is not None and plan_id in in_broker:
+    for n, plan_id in enumerate(ids):
+        if in_broker is not None and plan_id in in_broker:
             out["still_queued"].append(plan_id)      # its message is there: it only waits its turn
             continue
-        if not changed:
-            continue
-        if not _publish(db, publish, plan_id):
-            break      # the broker is down: the rest stay as they are, for the next sweep
+        if not _publish(db, publish, ids[n:]):
+            break      # the broker is down: the rest wait, with no publish time, for the next sweep
         log.info("plan %s: queued since before %s without starting: published again", plan_id, old.isoformat())
         out["republished"].append(plan_id)
     return out
 
 
-def _publish(db, publish: Callable[[str], None], plan_id: str) -> bool:
+def _claim(s, ids: list[str], condition, values: dict) -> set[str]:
+    """Set `values` on those of `ids` that still match `condition` (a compare-and-set, in the caller's
+    transaction `s`); returns the ids it changed."""
+    if not ids:
+        return set()
+    change = update(PlanRow).where(condition).values(**values)
+    if s.get_bind().dialect.update_returning:       # PostgreSQL; SQLite from 3.35
+        return set(s.execute(change.where(PlanRow.id.in_(ids)).returning(PlanRow.id)).scalars())
+    return {plan_id for plan_id in ids if s.execute(change.where(PlanRow.id == plan_id)).rowcount}
+
+
+def _publish(db, publish: Callable[[str], None], plan_ids: list[str]) -> bool:
+    """Publish plan_ids[0]. When the broker refuses, every plan of `plan_ids` (it and those the caller
+    will not get to) is left queued with no publish time, so the next sweep tries them again."""
     try:
-        publish(plan_id)
+        publish(plan_ids[0])
         return True
     except Exception as exc:
-        # stays queued with no publish time: the next sweep tries again
-        log.warning("plan %s: broker unreachable, will publish at a later sweep: %s", plan_id, exc)
+        log.warning("plan %s: broker unreachable, will publish at a later sweep: %s", plan_ids[0], exc)
         with db.write() as s:
-            s.execute(update(PlanRow).where(PlanRow.id == plan_id, PlanRow.status == "queued").values(enqueued_at=None))
+            s.execute(update(PlanRow).where(PlanRow.id.in_(plan_ids), PlanRow.status == "queued")
+                      .values(enqueued_at=None))
         return False
 
 
