@@ -34,10 +34,18 @@ def _task_id(raw) -> str | None:
         return None
 
 
+def broker_transport(celery_app) -> str:
+    """The kind of transport kombu makes of the app's broker URL: "redis" for redis://, rediss://,
+    redis+socket:// and sentinel:// alike, "filesystem", ... (nothing connects)."""
+    with celery_app.connection_for_write() as conn:
+        return conn.transport.driver_type
+
+
 def pending_plan_ids(celery_app, queue: str) -> set[str] | None:
     try:
         options = celery_app.conf.broker_transport_options or {}
-        if str(celery_app.conf.broker_url).startswith("filesystem"):
+        transport = broker_transport(celery_app)
+        if transport == "filesystem":
             folder = options.get("data_folder_in")
             ids = set()
             for entry in os.scandir(folder):
@@ -48,7 +56,7 @@ def pending_plan_ids(celery_app, queue: str) -> set[str] | None:
                     except OSError:       # taken by a worker meanwhile
                         continue
             return ids - {None}
-        if str(celery_app.conf.broker_url).startswith("redis"):
+        if transport == "redis":
             with celery_app.connection_for_write() as conn:
                 channel = conn.default_channel
                 client = channel.client

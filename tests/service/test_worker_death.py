@@ -151,3 +151,49 @@ def test_pending_messages_are_read_from_the_filesystem_broker(tmp_path):
     app.send_task(PLAN_TASK, args=["plan-b"], task_id="plan-b")
     assert pending_plan_ids(app, settings.plan_queue) == {"plan-a", "plan-b"}
     assert pending_plan_ids(app, "another-queue") == set()
+
+
+def test_pending_messages_are_read_through_a_redis_sentinel(tmp_path):
+    """storage/pending.py goes by the transport kombu makes of the broker URL, not its prefix: a
+    sentinel:// broker (a Sentinel in front of a Redis of this test's own) is read like redis://, and
+    rediss:// is Redis too."""
+    import subprocess
+
+    from celery import Celery
+
+    from storage import PLAN_TASK
+    from storage.pending import broker_transport, pending_plan_ids
+
+    port, sentinel_port = free_port(), free_port()
+    broker = start_redis(port, tmp_path)
+    conf = tmp_path / "sentinel.conf"
+    conf.write_text(f"port {sentinel_port}\nbind 127.0.0.1\nsentinel monitor probe 127.0.0.1 {port} 1\n")
+    sentinel = subprocess.Popen(["redis-server", str(conf), "--sentinel"], stdout=open(tmp_path / "sentinel.log", "w"),
+                                stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 10
+        while True:
+            try:
+                if redis.Redis(port=sentinel_port, socket_connect_timeout=1).sentinel_get_master_addr_by_name("probe"):
+                    break
+            except redis.ConnectionError:
+                pass
+            assert time.monotonic() < deadline and sentinel.poll() is None, "redis sentinel did not start"
+            time.sleep(0.05)
+        app = Celery("probe")
+        app.conf.update(broker_url=f"sentinel://127.0.0.1:{sentinel_port}", task_default_queue="plans-sentinel",
+                        broker_transport_options={"master_name": "probe"})
+        assert broker_transport(app) == "redis"
+        assert pending_plan_ids(app, "plans-sentinel") == set()
+        app.send_task(PLAN_TASK, args=["plan-a"], task_id="plan-a")
+        app.send_task(PLAN_TASK, args=["plan-b"], task_id="plan-b")
+        assert pending_plan_ids(app, "plans-sentinel") == {"plan-a", "plan-b"}
+        assert redis.Redis(port=port).llen("plans-sentinel") == 2      # they are in the Redis behind it
+    finally:
+        sentinel.terminate()
+        sentinel.wait(10)
+        broker.terminate()
+        broker.wait(10)
+    tls = Celery("probe-tls")
+    tls.conf.update(broker_url="rediss://127.0.0.1:6380/0?ssl_cert_reqs=required")
+    assert broker_transport(tls) == "redis"
