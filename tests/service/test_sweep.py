@@ -4,11 +4,11 @@ plan once."""
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import uuid
 from datetime import timedelta
 
-import psycopg
 import pytest
 from sqlalchemy import event, select
 
@@ -17,32 +17,25 @@ from storage.migrate import upgrade
 from storage.models import as_utc, utcnow
 from storage.sweep import sweep, worker_lost_error
 
-from .conftest import PG_ADMIN, RUN
+from .conftest import scratch_pg_database
 
 SETTINGS = Settings(plan_max_attempts=3, plan_lease_s=30, plan_requeue_after_s=300)
 
 
 @pytest.fixture(params=["sqlite", "postgresql", "sqlite-without-returning"])
 def db(request, tmp_path):
-    name = None
-    if request.param == "postgresql":
-        name = f"svc_sweep_{RUN}"
-        with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
-            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
-            conn.execute(f'CREATE DATABASE "{name}"')
-        url = Settings(database_url=f"postgresql://postgres@127.0.0.1:5432/{name}").database_url
-    else:
-        url = f"sqlite:///{tmp_path}/sweep.sqlite3"
-    upgrade(url)
-    database = Database(url)
-    if request.param == "sqlite-without-returning":
-        # what SQLAlchemy sets for SQLite before 3.35: the sweeper changes its rows one statement at a time
-        database.engine.dialect.update_returning = False
-    yield database
-    database.dispose()
-    if name:
-        with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
-            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+    with contextlib.ExitStack() as stack:
+        if request.param == "postgresql":
+            url = stack.enter_context(scratch_pg_database("svc_sweep"))
+        else:
+            url = f"sqlite:///{tmp_path}/sweep.sqlite3"
+            upgrade(url)
+        database = Database(url)
+        stack.callback(database.dispose)
+        if request.param == "sqlite-without-returning":
+            # what SQLAlchemy sets for SQLite before 3.35: the sweeper changes its rows one statement at a time
+            database.engine.dialect.update_returning = False
+        yield database
 
 
 def add(db, plan_id: str, age_s: float, **values) -> None:
