@@ -17,11 +17,15 @@ import time
 from dataclasses import dataclass
 
 from fastapi import Request
+from fastapi.concurrency import run_in_threadpool
 
 from storage import ANONYMOUS, Settings
 from storage.keys import active_key_count, digest, lookup
 
 from .errors import ApiError
+
+
+_UNKNOWN = object()
 
 
 @dataclass(frozen=True)
@@ -43,30 +47,55 @@ class Keys:
 
     def required(self) -> bool:
         """Whether a key must be sent: API_AUTH=required, or (auto) once any key exists."""
-        mode = self.settings.api_auth
-        if mode == "off":
-            return False
-        if mode == "required" or self.env:
-            return True
-        now = time.monotonic()
-        if self._any is None or self._any[0] < now:
-            self._any = (now + self.ttl, active_key_count(self.db()) > 0)
+        known = self._known_required()
+        if known is not None:
+            return known
+        self._any = (time.monotonic() + self.ttl, active_key_count(self.db()) > 0)
         return self._any[1]
 
     def resolve(self, d: str) -> tuple[str, bool] | None:
         """(owner, admin) of the key with SHA-256 `d`, else None."""
-        if d in self.env:
-            return self.env[d], False
+        found = self._known(d)
+        if found is not _UNKNOWN:
+            return found
         now = time.monotonic()
-        hit = self._cache.get(d)
-        if hit and hit[0] > now:
-            return hit[1]
         found = lookup(self.db(), d)
         with self._lock:
             if len(self._cache) > 10_000:
                 self._cache.clear()
             self._cache[d] = (now + self.ttl, found)
         return found
+
+    # for the event loop: the answers above from the settings and the cache, else from the database
+    # in a worker thread (a query must not hold up every other request of this process)
+
+    async def required_async(self) -> bool:
+        known = self._known_required()
+        return known if known is not None else await run_in_threadpool(self.required)
+
+    async def resolve_async(self, d: str) -> tuple[str, bool] | None:
+        found = self._known(d)
+        return found if found is not _UNKNOWN else await run_in_threadpool(self.resolve, d)
+
+    def _known_required(self) -> bool | None:
+        """required() without the database; None when it would have to ask it."""
+        mode = self.settings.api_auth
+        if mode == "off":
+            return False
+        if mode == "required" or self.env:
+            return True
+        if self._any is None or self._any[0] < time.monotonic():
+            return None
+        return self._any[1]
+
+    def _known(self, d: str):
+        """resolve(d) without the database; _UNKNOWN when it would have to ask it."""
+        if d in self.env:
+            return self.env[d], False
+        hit = self._cache.get(d)
+        if hit and hit[0] > time.monotonic():
+            return hit[1]
+        return _UNKNOWN
 
 
 class RateLimiter:
@@ -95,14 +124,14 @@ class RateLimiter:
 
 
 def make_caller_dependency(settings: Settings, keys: Keys, limiter: RateLimiter):
-    async def caller(request: Request) -> Caller:    # async: no threadpool hop on every request
-        if keys.required():
+    async def caller(request: Request) -> Caller:    # async: a threadpool hop only when the key cache misses
+        if await keys.required_async():
             key = request.headers.get("x-api-key")
             auth = request.headers.get("authorization", "")
             if not key and auth.lower().startswith("bearer "):
                 key = auth[7:].strip()
             d = digest(key) if key else None      # hashed once: the lookup and the rate-limit bucket share it
-            found = keys.resolve(d) if d else None
+            found = await keys.resolve_async(d) if d else None
             if found is None:
                 raise ApiError(401, "unauthorized", "send a valid API key (Authorization: Bearer <key> or X-API-Key)",
                                headers={"WWW-Authenticate": "Bearer"})

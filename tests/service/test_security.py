@@ -131,3 +131,62 @@ def test_cors_is_off_and_user_file_names_build_no_paths(api):
     assert export.headers["content-disposition"] == 'attachment; filename="path.csv"'   # a fixed name
     assert "passwd" in done["mesh"]["filename"]        # the upload's name is only stored, as data
     assert "x-injected" not in export.headers
+
+
+def test_a_key_lookup_waits_in_a_thread_not_in_the_event_loop():
+    """The caller dependency (api/auth.py) is async; on a key-cache miss it asks the database in a
+    worker thread. While PostgreSQL keeps the lookup waiting (api_keys locked by another transaction),
+    the event loop goes on running; the key resolves once the lock goes, and then comes from the cache."""
+    import asyncio
+    import threading
+
+    import psycopg
+    from fastapi import Depends, FastAPI
+    from sqlalchemy.engine import make_url
+
+    from api.auth import Caller, Keys, RateLimiter, make_caller_dependency
+    from storage import Database, Settings
+    from storage.keys import create_key
+
+    from .conftest import scratch_pg_database
+
+    with scratch_pg_database("svc_keys") as url:
+        db = Database(url)
+        locker = psycopg.connect(make_url(url).set(drivername="postgresql").render_as_string(hide_password=False))
+        try:
+            key = create_key(db, "alice")[1]
+            settings = Settings(database_url=url, api_keys="", api_auth="auto", key_cache_s=60)
+            caller = make_caller_dependency(settings, Keys(settings, lambda: db), RateLimiter(0, 1))
+            app = FastAPI()
+
+            @app.get("/who")
+            async def who(c: Caller = Depends(caller)):
+                return {"owner": c.owner}
+
+            async def ask_while_locked(hold_s: float) -> tuple[httpx.Response, float, float]:
+                """GET /who with api_keys locked for hold_s; the answer, its time, the longest stall of the loop."""
+                locker.execute("LOCK TABLE api_keys IN ACCESS EXCLUSIVE MODE")
+                release = threading.Timer(hold_s, locker.commit)       # not from the loop: it may be stuck
+                transport = httpx.ASGITransport(app=app)
+                async with httpx.AsyncClient(transport=transport, base_url="http://api") as client:
+                    t0 = last = time.monotonic()
+                    release.start()
+                    answer = asyncio.ensure_future(client.get("/who", headers={"Authorization": f"Bearer {key}"}))
+                    stall = 0.0
+                    while not answer.done():
+                        await asyncio.sleep(0.01)
+                        now = time.monotonic()
+                        stall, last = max(stall, now - last), now
+                    took = time.monotonic() - t0
+                release.join()
+                return answer.result(), took, stall
+
+            response, took, stall = asyncio.run(ask_while_locked(1.0))
+            assert response.status_code == 200 and response.json() == {"owner": "alice"}, response.text
+            assert took >= 0.9, took           # the lookup did wait for the lock ...
+            assert stall < 0.5, stall          # ... and the event loop went on meanwhile
+            response, took, _ = asyncio.run(ask_while_locked(1.5))
+            assert response.json() == {"owner": "alice"} and took < 1.0, took    # cached: no database
+        finally:
+            locker.close()
+            db.dispose()
