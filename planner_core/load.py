@@ -1,8 +1,10 @@
 """Stage 1, load and validate: bytes or a path in, a `LoadedMesh` in metres, z up, out.
 
 The facets the coverage is measured on are the file's triangles after units, scale and up-axis
-(vertices merged, nothing else changed). A repaired copy (degenerate and duplicate faces dropped,
-winding made consistent) is kept beside them for normals and the watertight test.
+(vertices merged, nothing else changed). A repaired copy (degenerate and duplicate faces dropped)
+gives the watertight test and the body count. Winding is not repaired: the planner judges each
+facet's outward side by the occupancy (occupancy.oriented_facets), which badly wound meshes do not
+fool (trimesh's fix_winding and fix_inversion cost 0.75 s at 500k triangles for nothing read).
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ class LoadedMesh:
     """The structure, in metres, z up: `surface` holds the triangles coverage is measured on."""
 
     surface: trimesh.Trimesh          # as loaded (after units/scale/up-axis), vertices merged
-    repaired: trimesh.Trimesh         # degenerate/duplicate faces dropped, winding fixed
+    repaired: trimesh.Trimesh         # degenerate/duplicate faces dropped
     watertight: bool
     bodies: int
     sha256: str
@@ -176,8 +178,6 @@ def load_mesh(source: bytes | str | os.PathLike | trimesh.Trimesh, params: PlanP
     dropped = len(surface.faces) - len(repaired.faces)
     if dropped:
         warnings.append(f"{dropped} degenerate or duplicate triangles ignored for repair")
-    trimesh.repair.fix_winding(repaired)
-    trimesh.repair.fix_inversion(repaired, multibody=True)
     watertight = bool(repaired.is_watertight)
     try:
         bodies = int(repaired.body_count)
