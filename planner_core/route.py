@@ -418,7 +418,7 @@ def cheapest_insertion(stops: list[Stop], point: np.ndarray) -> int:
     return j + 1
 
 
-UNTANGLE_MAX_MOVES = 2000        # 2-opt moves at most (each one shortens the route)
+UNTANGLE_MAX_MOVES = 2000        # 2-opt and relocation moves at most (each one shortens the route)
 UNSAFE_EDGE_FACTOR = 2.0         # an uncertified straight edge costs this times its length (its detour is unknown yet)
 UNTANGLE_CANDIDATES = 12         # best-gain moves certified per round
 UNTANGLE_MAX_STOPS = 6000        # past this the n x n edge books (2 x 36 MB) are not kept: the order stays
@@ -436,13 +436,63 @@ def estimated_length(stops: list[Stop], safety: SafetyModel) -> float:
     return float(np.where(safety.segments_clear(pts[:-1], pts[1:]), seg, UNSAFE_EDGE_FACTOR * seg).sum())
 
 
+def _relocate_round(order, pos, pts, nbr, cost, known, safe, certify) -> tuple[bool, int]:
+    """One round of Or-opt moves: take a stop out from between its neighbours and put it between two
+    consecutive stops next to one of its near neighbours, where that shortens the route and the three
+    new edges are certified safe. `order` and `pos` are updated in place. Returns (whether any move
+    was a candidate, moves made); a round with candidates certifies their edges, so it is never idle."""
+    n = len(order)
+    k = nbr.shape[1]
+    p = np.repeat(np.arange(1, n - 1), 2 * k)             # the stop moved: neither the first nor the last
+    q = pos[nbr[order[1:n - 1]]]                           # positions of its near neighbours
+    e = np.stack([q, q - 1], axis=2).reshape(-1)           # put it on edge (e, e + 1), beside one of them
+    keep = (e >= 0) & (e <= n - 2) & (e != p) & (e != p - 1)
+    p, e = p[keep], e[keep]
+    s, a, b, c, d = order[p], order[p - 1], order[p + 1], order[e], order[e + 1]
+
+    def dist(x, y):
+        return np.linalg.norm(pts[x] - pts[y], axis=1)
+
+    gain = cost[p - 1] + cost[p] - dist(a, b) - (dist(c, s) + dist(s, d) - cost[e])
+    refused = ((known[a, b] & ~safe[a, b]) | (known[c, s] & ~safe[c, s]) | (known[s, d] & ~safe[s, d]))
+    good = np.nonzero((gain > 1e-6) & ~refused)[0]
+    if len(good) == 0:
+        return False, 0
+    best = good[np.argsort(gain[good])[::-1][:UNTANGLE_CANDIDATES]]
+    p, e, s, a, b, c, d = p[best], e[best], s[best], a[best], b[best], c[best], d[best]
+    certify(np.concatenate([a, c, s]), np.concatenate([b, s, d]))
+    # the best safe moves whose touched positions do not overlap: their gains are independent
+    taken = np.zeros(n, bool)
+    after: dict[int, int] = {}     # position e -> the stop put after it
+    moved = set()
+    for pi, ei, si, ok in zip(p, e, s, safe[a, b] & safe[c, s] & safe[s, d]):
+        touched = [pi - 1, pi, pi + 1, ei, ei + 1]
+        if not ok or taken[touched].any():
+            continue
+        taken[touched] = True
+        after[int(ei)] = int(si)
+        moved.add(int(pi))
+    if not moved:
+        return True, 0
+    new = []
+    for i in range(n):
+        if i not in moved:
+            new.append(order[i])
+        if i in after:
+            new.append(after[i])
+    order[:] = new
+    pos[order] = np.arange(n)
+    return True, len(moved)
+
+
 def untangle(stops: list[Stop], safety: SafetyModel) -> tuple[list[Stop], int]:
     """2-opt on the stop order, beyond the paper: reverse a stretch of the route where that shortens
     it and both new edges are certified safe as straight segments. The spiral order stays where it is
     already short (towers, turbines); where the skeleton scatters the spirals (racks of plates, fat
     bodies with branches) the chords through the body go. New edges are drawn only between near
-    neighbours (as LKH's candidate sets do), so a round costs O(n) and not O(n^2). The first and last
-    stops stay put. Returns (stops, moves made)."""
+    neighbours (as LKH's candidate sets do), so a round costs O(n) and not O(n^2). When no 2-opt move
+    is left, single stops are relocated (Or-opt) on the same terms, and 2-opt resumes. The first and
+    last stops stay put. Returns (stops, moves made)."""
     n = len(stops)
     if n < 4 or n > UNTANGLE_MAX_STOPS:
         return stops, 0
@@ -483,7 +533,12 @@ def untangle(stops: list[Stop], safety: SafetyModel) -> tuple[list[Stop], int]:
         refused = (known[s1, s2] & ~safe[s1, s2]) | (known[t1, t2] & ~safe[t1, t2])
         good = np.nonzero((gain > 1e-6) & ~refused)[0]
         if len(good) == 0:
-            break
+            # no 2-opt move left: move single stops (Or-opt); after one, 2-opt may have new moves
+            tried, made = _relocate_round(order, pos, pts, nbr, cost, known, safe, certify)
+            moves += made
+            if not tried:
+                break
+            continue
         best = good[np.argsort(gain[good])[::-1][:UNTANGLE_CANDIDATES]]
         a, b, s1, s2, t1, t2 = a[best], b[best], s1[best], s2[best], t1[best], t2[best]
         certify(np.concatenate([s1, t1]), np.concatenate([s2, t2]))

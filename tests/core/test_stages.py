@@ -357,3 +357,29 @@ def test_unsafe_branch_entry_turns_the_start_angle_by_10_degrees_until_safe(towe
     state["offset"] = calls[-2] if len(calls) > 1 else 0.0
     assert ref.segment_collides(here, pool()[0].position[0], safety.safe_distance)
     assert builder.retries[0] == calls[-1]
+
+
+def test_relocation_puts_a_misplaced_stop_back_between_its_neighbours(tower_clearance):
+    """Or-opt after 2-opt: stops along a line 50 m from the tower, one of them (7) flown out of turn;
+    one relocation round puts it between 6 and 8, with certified edges only."""
+    from planner_core.route import Stop, _relocate_round, untangle
+    from scipy.spatial import cKDTree
+    occ, safety, ref = tower_clearance
+    pts = np.column_stack([np.arange(10) * 3.0, np.full(10, 50.0), np.full(10, 20.0)])
+    order = np.array([0, 1, 2, 7, 3, 4, 5, 6, 8, 9])
+    pos = np.empty(10, np.int64)
+    pos[order] = np.arange(10)
+    known, safe = np.zeros((10, 10), bool), np.zeros((10, 10), bool)
+
+    def certify(a, b):
+        ok = safety.segments_clear(pts[a], pts[b])
+        known[a, b] = known[b, a] = True
+        safe[a, b] = safe[b, a] = ok
+
+    _, nbr = cKDTree(pts).query(pts, k=5)
+    seg = np.linalg.norm(np.diff(pts[order], axis=0), axis=1)
+    tried, made = _relocate_round(order, pos, pts, nbr[:, 1:], seg, known, safe, certify)
+    assert tried and made == 1
+    assert order.tolist() == list(range(10)) and (pos[order] == np.arange(10)).all()
+    out, _ = untangle([Stop(k, pts[k]) for k in [0, 1, 2, 7, 3, 4, 5, 6, 8, 9]], safety)
+    assert [s.vp for s in out] == list(range(10))
