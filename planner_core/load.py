@@ -42,6 +42,7 @@ class LoadedMesh:
     sha256: str
     filename: str | None = None
     warnings: list[str] = field(default_factory=list)
+    winding_consistent: bool = False   # of the repaired copy: every shared edge is run in opposite directions
 
     @property
     def triangles(self) -> int:
@@ -179,6 +180,7 @@ def load_mesh(source: bytes | str | os.PathLike | trimesh.Trimesh, params: PlanP
     if dropped:
         warnings.append(f"{dropped} degenerate or duplicate triangles ignored for repair")
     watertight = bool(repaired.is_watertight)
+    winding_consistent = bool(repaired.is_winding_consistent) if watertight else False
     try:
         bodies = int(repaired.body_count)
     except Exception:  # body_count needs a graph; a soup without shared edges is one face per body
@@ -189,6 +191,7 @@ def load_mesh(source: bytes | str | os.PathLike | trimesh.Trimesh, params: PlanP
             "closes small holes; check the result around openings"
         )
     return LoadedMesh(surface=surface, repaired=repaired, watertight=watertight, bodies=bodies,
+                      winding_consistent=winding_consistent,
                       sha256=digest, filename=filename, warnings=warnings)
 
 

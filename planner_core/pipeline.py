@@ -20,7 +20,7 @@ from .skeleton import extract_skeleton
 from .sorties import clear_takeoff, make_connect, sorties_json, sorties_stats, split_sorties
 from .types import Plan, Route, Viewpoints
 from .viewpoints import spiral_viewpoints
-from .visibility import VisibilityModel
+from .visibility import VisibilityModel, closed_outward_normals
 
 MAX_GRID_CELLS = 40_000_000   # occupancy voxels; past this the voxel_size is too small for the model
 
@@ -144,14 +144,15 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     # 2. occupancy and skeleton
     caster = RayCaster(V, F)
     occ = build_occupancy(V, F, voxel, caster)
-    _, _, ground_facets = oriented_facets(V, F, occ, ground_z, params.safe_distance)
+    judged_normals, _, ground_facets = oriented_facets(V, F, occ, ground_z, params.safe_distance)
     inspectable = ~ground_facets
     done("occupancy")
     skeleton = extract_skeleton(occ, params.view_distance)
     done("skeleton")
 
     safety = SafetyModel(V, F, occ, params.safe_distance, ground_z)
-    vis = VisibilityModel(V, F, caster, params.fov_deg, params.effective_max_range)
+    vis = VisibilityModel(V, F, caster, params.fov_deg, params.effective_max_range,
+                          closed_outward_normals(V, F, judged_normals, loaded.watertight, loaded.winding_consistent))
     pool = _Pool()
     push_limit = params.view_distance
 

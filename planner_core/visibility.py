@@ -14,11 +14,13 @@ from __future__ import annotations
 
 import numpy as np
 from scipy import sparse
+from scipy.sparse.csgraph import connected_components
 
 from .raycast import RayCaster
 
 RAYS_PER_BATCH = 1 << 21   # bounds one batch's temporaries (about 100 bytes a ray)
 _MORTON_BITS = 10          # per axis: 1024 cells on the model's longest side
+CULL_RATIO = 6             # the back-facing test runs when in-cone vertices x this exceed the facets
 
 
 def morton_order(points: np.ndarray) -> np.ndarray:
@@ -36,8 +38,45 @@ def morton_order(points: np.ndarray) -> np.ndarray:
     return np.argsort(spread(q[:, 0]) | (spread(q[:, 1]) << 1) | (spread(q[:, 2]) << 2), kind="stable")
 
 
+def closed_outward_normals(vertices: np.ndarray, faces: np.ndarray, judged: np.ndarray, watertight: bool,
+                           winding_consistent: bool) -> np.ndarray | None:
+    """The facets' unit normals by their winding, pointing out, for a closed consistently wound mesh:
+    each connected body is turned by the sign of its signed volume (exact for a closed body). None
+    when the mesh is not closed and consistently wound, when a body has no volume, or when the
+    occupancy's judgement of the sides (`judged`, occupancy.oriented_facets: right on about 97 % of
+    cgal_man's facets, wrong in creases) disagrees with a body's majority. Degenerate facets get a
+    zero normal."""
+    if not (watertight and winding_consistent) or len(faces) == 0:
+        return None
+    tri = vertices[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    # bodies: vertices joined by facet edges
+    nv = len(vertices)
+    graph = sparse.csr_matrix((np.ones(2 * len(faces), np.int8),
+                               (np.concatenate([faces[:, 0], faces[:, 1]]), np.concatenate([faces[:, 1], faces[:, 2]]))),
+                              shape=(nv, nv))
+    _, label = connected_components(graph, directed=False)
+    body = label[faces[:, 0]]
+    volume = np.bincount(body, weights=np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0)
+    size = float(np.max(vertices.max(axis=0) - vertices.min(axis=0)))
+    if np.any(np.abs(volume[np.unique(body)]) <= 1e-9 * size ** 3):
+        return None
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.where(length > 0, n / np.maximum(length, 1e-300), 0.0) * np.sign(volume)[body][:, None]
+    agree = np.einsum("ij,ij->i", n, judged) > 0
+    share = np.bincount(body, weights=agree) / np.maximum(np.bincount(body), 1)
+    if np.any(share[np.unique(body)] < 0.5):
+        return None
+    return n
+
+
 class VisibilityModel:
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, caster: RayCaster, fov_deg: float, max_range: float):
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, caster: RayCaster, fov_deg: float, max_range: float,
+                 outward_normals: np.ndarray | None = None):
+        """`outward_normals` (closed_outward_normals) lets rays be spared: in a closed outward-wound mesh a
+        vertex all of whose facets turn their backs on the viewpoint is reached only from inside the solid,
+        so its segment from a viewpoint outside crosses the surface (occluded, by the definition's own
+        test); such vertices are not cast. Without them every vertex in the cone is cast."""
         self.vertices = np.asarray(vertices, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
         self.caster = caster
@@ -53,11 +92,24 @@ class VisibilityModel:
         self.rank[self.order] = np.arange(n_v)
         # rays stop this far short of the vertex so its own facets do not occlude it
         self.end_margin = 1e-5 * caster.extent
+        self.normals = None
+        if outward_normals is not None:
+            self.normals = np.asarray(outward_normals, dtype=np.float64)
+            self.plane_offset = np.einsum("ij,ij->i", self.normals, self.vertices[self.faces[:, 0]])
+            # a facet counts as facing the viewpoint unless it is clearly behind its plane (grazing ones
+            # and degenerate ones, with a zero normal, are cast)
+            self.back_margin = 1e-6 * caster.extent
         self.rays_cast = 0
 
     @property
     def n_facets(self) -> int:
         return len(self.faces)
+
+    def _facing(self, ids: np.ndarray, position: np.ndarray) -> np.ndarray:
+        """Those of vertices `ids` some facet of which faces `position` (or grazes it)."""
+        front = (self.normals @ position - self.plane_offset) >= -self.back_margin
+        front_vertex = (self.incidence_t @ front.astype(np.float32)) > 0   # (int8 sums would wrap at 128)
+        return ids[front_vertex[ids]]
 
     def _in_cone(self, ids: np.ndarray, pts: np.ndarray, position: np.ndarray, direction: np.ndarray) -> np.ndarray:
         rel = pts - position
@@ -67,7 +119,12 @@ class VisibilityModel:
             inside = (along >= 0.0) & (along * along >= self.cos_half * self.cos_half * dist2)
         else:
             inside = along >= self.cos_half * np.sqrt(dist2)
-        return ids[inside & (dist2 <= self.max_range * self.max_range) & (dist2 > 0)]
+        ids = ids[inside & (dist2 <= self.max_range * self.max_range) & (dist2 > 0)]
+        # the facing test costs about 8 ns a facet, a spared ray about 50 ns (40 % of them are spared):
+        # worth it when the cone holds more than a sixth as many vertices as there are facets
+        if self.normals is not None and len(ids) * CULL_RATIO > len(self.faces):
+            ids = self._facing(ids, position)
+        return ids
 
     def visible_facets(self, positions: np.ndarray, directions: np.ndarray,
                        among: np.ndarray | None = None, on_batch=None) -> list[np.ndarray]:

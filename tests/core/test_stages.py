@@ -383,3 +383,34 @@ def test_relocation_puts_a_misplaced_stop_back_between_its_neighbours(tower_clea
     assert order.tolist() == list(range(10)) and (pos[order] == np.arange(10)).all()
     out, _ = untangle([Stop(k, pts[k]) for k in [0, 1, 2, 7, 3, 4, 5, 6, 8, 9]], safety)
     assert [s.vp for s in out] == list(range(10))
+
+
+def test_back_facing_vertices_are_spared_rays_without_changing_what_is_seen():
+    """On a closed mesh (two spheres, one wound inside out) the outward normals come from each body's
+    signed volume, and visibility with them casts fewer rays but sees exactly the same facets from
+    viewpoints around; an open mesh gets no normals (every vertex in the cone is cast)."""
+    from planner_core.raycast import RayCaster
+    from planner_core.visibility import VisibilityModel, closed_outward_normals
+    a = trimesh.creation.icosphere(subdivisions=4, radius=5.0)
+    b = trimesh.creation.icosphere(subdivisions=4, radius=3.0).apply_translation([14.0, 0, 0])
+    b.invert()
+    mesh = trimesh.util.concatenate([a, b])
+    V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    centre = np.where((V[F[:, 0], 0] > 9.0)[:, None], [14.0, 0, 0], 0.0)
+    radial = V[F].mean(axis=1) - centre
+    n = closed_outward_normals(V, F, radial, watertight=True, winding_consistent=True)
+    assert n is not None and np.all(np.einsum("ij,ij->i", n, radial) > 0)
+    assert closed_outward_normals(V, F, radial, watertight=False, winding_consistent=True) is None
+    assert closed_outward_normals(V, F, -radial, watertight=True, winding_consistent=True) is None
+
+    caster = RayCaster(V, F)
+    culled = VisibilityModel(V, F, caster, 120.0, 40.0, outward_normals=n)
+    plain = VisibilityModel(V, F, caster, 120.0, 40.0)
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(40, 3))
+    pos = d / np.linalg.norm(d, axis=1, keepdims=True) * 18.0 + [7.0, 0, 0]
+    look = [7.0, 0, 0] - pos
+    look /= np.linalg.norm(look, axis=1, keepdims=True)
+    for x, y in zip(culled.visible_facets(pos, look), plain.visible_facets(pos, look)):
+        assert np.array_equal(x, y)
+    assert culled.rays_cast < 0.75 * plain.rays_cast
