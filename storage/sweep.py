@@ -68,6 +68,7 @@ def sweep(db, settings: Settings, publish: Callable[[str], None],
             requeued = _claim(s, back, expired, dict(released, status="queued", progress_stage="requeued",
                                                      progress_percent=0.0, enqueued_at=now))
         # rows in neither set: another sweeper, or the worker itself, got there first
+        to_publish = []
         for row in rows:
             if row.id in failed:
                 log.warning("plan %s: worker %s lost it %d times: failed", row.id, row.worker, row.attempts)
@@ -75,8 +76,13 @@ def sweep(db, settings: Settings, publish: Callable[[str], None],
             elif row.id in requeued:
                 log.warning("plan %s: lease of worker %s expired: requeued (attempt %d of %d)", row.id, row.worker,
                             row.attempts + 1, settings.plan_max_attempts)
-                if _publish(db, publish, [row.id]):
-                    out["requeued"].append(row.id)
+                to_publish.append(row.id)
+        for n, plan_id in enumerate(to_publish):
+            if not _publish(db, publish, to_publish[n:]):
+                # the broker is down: these and the queued ones wait for the next sweep (each publish
+                # tried now would wait out its connection timeout)
+                return out
+            out["requeued"].append(plan_id)
 
     # queued plans whose message may be lost
     old = now - timedelta(seconds=settings.plan_requeue_after_s)

@@ -131,6 +131,28 @@ def test_a_requeued_plan_the_broker_refuses_is_published_by_a_later_sweep(db):
     assert sweep(db, SETTINGS, published.append)["republished"] == published == ["lost"]
 
 
+def test_requeued_plans_stop_publishing_at_the_first_broker_failure_too(db):
+    """Three expired leases and the broker down: one publish is tried, not three, and the queued plans
+    are left for the next sweep; all of them are published by it."""
+    for i in range(3):
+        add(db, f"lost{i}", 900 - i, status="running", worker="w1", attempts=1,
+            started_at=utcnow() - timedelta(seconds=100), lease_expires_at=utcnow() - timedelta(seconds=5))
+    add(db, "q-old", 800, status="queued", enqueued_at=utcnow() - timedelta(seconds=3600))
+    tried = []
+
+    def down(plan_id: str) -> None:
+        tried.append(plan_id)
+        raise ConnectionError("broker down")
+
+    out = sweep(db, SETTINGS, down)
+    assert len(tried) == 1 and out["requeued"] == [] and out["republished"] == []
+    after = rows(db)
+    assert all((after[f"lost{i}"].status, after[f"lost{i}"].enqueued_at) == ("queued", None) for i in range(3))
+    published = []
+    assert sorted(sweep(db, SETTINGS, published.append)["republished"]) == sorted(published) == \
+        ["lost0", "lost1", "lost2", "q-old"]
+
+
 def test_two_sweepers_at_once_change_each_plan_once(db):
     ids = [str(uuid.uuid4()) for _ in range(60)]
     for n, plan_id in enumerate(ids):
