@@ -26,6 +26,8 @@ class Settings(BaseSettings):
                               description="SQLAlchemy URL: sqlite:///path or postgresql://user@host/db (psycopg 3).")
     broker_url: str = Field(FILESYSTEM_BROKER + "var/broker",
                             description="Celery broker: redis://host:6379/0, or filesystem://<folder> (no server).")
+    broker_master_name: str = Field("", description="With a Redis Sentinel broker (BROKER_URL=sentinel://host:26379, "
+                                    "several joined by ;): the name of the master the Sentinels watch.")
     plan_queue: str = Field("plans", description="Celery queue the plan tasks go to.")
     max_upload_bytes: int = Field(64 * 1024 * 1024, gt=0, description="Largest mesh upload accepted, bytes.")
     max_triangles: int = Field(1_000_000, gt=0, description="Largest mesh accepted, triangles (caps params.max_triangles).")
@@ -105,6 +107,8 @@ class Settings(BaseSettings):
             }
         else:
             config["broker_transport_options"] = {"visibility_timeout": int(self.plan_hard_time_limit_s) + 600}
+            if self.broker_master_name:
+                config["broker_transport_options"]["master_name"] = self.broker_master_name
         return config
 
 

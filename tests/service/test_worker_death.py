@@ -155,8 +155,8 @@ def test_pending_messages_are_read_from_the_filesystem_broker(tmp_path):
 
 def test_pending_messages_are_read_through_a_redis_sentinel(tmp_path):
     """storage/pending.py goes by the transport kombu makes of the broker URL, not its prefix: a
-    sentinel:// broker (a Sentinel in front of a Redis of this test's own) is read like redis://, and
-    rediss:// is Redis too."""
+    sentinel:// broker (a Sentinel in front of a Redis of this test's own, configured by the settings'
+    BROKER_URL and BROKER_MASTER_NAME) is read like redis://, and rediss:// is Redis too."""
     import subprocess
 
     from celery import Celery
@@ -180,9 +180,11 @@ def test_pending_messages_are_read_through_a_redis_sentinel(tmp_path):
                 pass
             assert time.monotonic() < deadline and sentinel.poll() is None, "redis sentinel did not start"
             time.sleep(0.05)
+        # configured as a deployment is, from the settings (BROKER_URL, BROKER_MASTER_NAME)
+        from storage import Settings
         app = Celery("probe")
-        app.conf.update(broker_url=f"sentinel://127.0.0.1:{sentinel_port}", task_default_queue="plans-sentinel",
-                        broker_transport_options={"master_name": "probe"})
+        app.conf.update(**Settings(broker_url=f"sentinel://127.0.0.1:{sentinel_port}", broker_master_name="probe",
+                                   plan_queue="plans-sentinel").celery_config())
         assert broker_transport(app) == "redis"
         assert pending_plan_ids(app, "plans-sentinel") == set()
         app.send_task(PLAN_TASK, args=["plan-a"], task_id="plan-a")
