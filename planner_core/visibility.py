@@ -44,8 +44,8 @@ def closed_outward_normals(vertices: np.ndarray, faces: np.ndarray, judged: np.n
     each connected body is turned by the sign of its signed volume (exact for a closed body). None
     when the mesh is not closed and consistently wound, when a body has no volume, or when the
     occupancy's judgement of the sides (`judged`, occupancy.oriented_facets: right on about 97 % of
-    cgal_man's facets, wrong in creases) disagrees with a body's majority. Degenerate facets get a
-    zero normal."""
+    cgal_man's facets, wrong in creases) disagrees with a body's majority. Degenerate facets, and
+    facets where the winding and the judgement disagree, get a zero normal."""
     if not (watertight and winding_consistent) or len(faces) == 0:
         return None
     tri = vertices[faces]
@@ -67,6 +67,10 @@ def closed_outward_normals(vertices: np.ndarray, faces: np.ndarray, judged: np.n
     share = np.bincount(body, weights=agree) / np.maximum(np.bincount(body), 1)
     if np.any(share[np.unique(body)] < 0.5):
         return None
+    # where the two disagree (a crease the occupancy misjudged, or a small body wound inside out that
+    # shares a vertex with a big one, so their volumes are summed) the facet gets no normal: it
+    # counts as facing every viewpoint, and its vertices are always cast
+    n[~agree] = 0.0
     return n
 
 

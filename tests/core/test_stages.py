@@ -402,6 +402,11 @@ def test_back_facing_vertices_are_spared_rays_without_changing_what_is_seen():
     assert n is not None and np.all(np.einsum("ij,ij->i", n, radial) > 0)
     assert closed_outward_normals(V, F, radial, watertight=False, winding_consistent=True) is None
     assert closed_outward_normals(V, F, -radial, watertight=True, winding_consistent=True) is None
+    # where the occupancy's judgement disagrees with the winding, the facet gets no normal (always cast)
+    misjudged = radial.copy()
+    misjudged[:50] *= -1
+    m = closed_outward_normals(V, F, misjudged, watertight=True, winding_consistent=True)
+    assert np.all(m[:50] == 0) and np.allclose(m[50:], n[50:])
 
     caster = RayCaster(V, F)
     culled = VisibilityModel(V, F, caster, 120.0, 40.0, outward_normals=n)
