@@ -79,10 +79,6 @@ def install_viewer(app: FastAPI, db: Callable, owner: Callable, require_succeede
 
         return cache.get((row.sha256, row.filename, json.dumps(row.params, sort_keys=True)), load)
 
-    def stored_coverage(s, plan_id: str, facets: int) -> np.ndarray | None:
-        bits = s.execute(select(ResultRow.facet_covered).where(ResultRow.plan_id == plan_id)).scalar_one()
-        return None if bits is None else unpack_facets(bits, facets)
-
     @app.get("/", tags=["viewer"], summary="The plan list page (HTML)", response_class=FileResponse)
     def plans_page():
         return FileResponse(STATIC / "plans.html", media_type="text/html")
@@ -137,7 +133,9 @@ def install_viewer(app: FastAPI, db: Callable, owner: Callable, require_succeede
         with db().read() as s:
             require_succeeded(s, plan_id, who)
             surf = surface(s, plan_id)
-            covered = stored_coverage(s, plan_id, len(surf.faces))
-            document = s.execute(select(ResultRow.document).where(ResultRow.plan_id == plan_id)).scalar_one()
+            # the stored coverage and the plan document in one query
+            bits, document = s.execute(select(ResultRow.facet_covered, ResultRow.document)
+                                       .where(ResultRow.plan_id == plan_id)).one()
+        covered = None if bits is None else unpack_facets(bits, len(surf.faces))
         image = render_plan(surf.vertices, surf.faces, surf.normals, covered, document, width, height)
         return Response(encode_png(image), media_type="image/png", headers={"Cache-Control": "private, max-age=3600"})
