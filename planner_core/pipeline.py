@@ -213,8 +213,8 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     if inspectable_share(covered) < params.coverage_target and time.perf_counter() >= deadline:
         warnings.append(f"gap filling stopped at its time budget ({params.gap_fill_time_s:g} s)")
     # two prunings, each untangled; the shorter by its estimated length is flown (strict on a tie):
-    # keeping only certified bypasses wins on towers with hollows (fg_coolingtower 2671 m against
-    # 3167 m), any bypass on racks of plates (aco_model1 2280 m against 5626 m)
+    # keeping only certified bypasses wins on towers with hollows (fg_coolingtower: any bypass flew
+    # 19 % longer), any bypass on racks of plates (aco_model1: 2.5x shorter)
     # (route_order "spiral": the paper's order, pruned through certified bypasses only)
     tried = []
     for any_bypass in ((False,) if params.route_order == "spiral" else (False, True)):
