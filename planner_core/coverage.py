@@ -47,13 +47,6 @@ def sphere_directions(n: int, rng: np.random.Generator) -> np.ndarray:
     return fibonacci_sphere(n) @ q
 
 
-def gap_candidates(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel, view_distance: float,
-                   rng: np.random.Generator, n_directions: int = SIGHT_DIRECTIONS,
-                   per_facet: int = PER_FACET) -> Viewpoints:
-    """Safe viewpoints from which each aimed facet is certainly seen (see sight_search)."""
-    return sight_search(aimed, vis, safety, view_distance, rng, n_directions, per_facet)[0]
-
-
 # how far the sight search got for a facet: the last test some candidate position of it passed
 NO_ROOM, OUT_OF_VIEW, HIDDEN, UNSAFE, IN_SIGHT = 0, 1, 2, 3, 4
 
@@ -215,7 +208,7 @@ def fill_gaps(covered: np.ndarray, eligible: np.ndarray, target: float, vis: Vis
         pick = fresh if len(fresh) <= batch else rng.choice(fresh, batch, replace=False)
         searches[pick] += 1
         before = int((covered & eligible).sum())
-        cand = gap_candidates(pick, vis, safety, view_distance, rng, n_directions)
+        cand, _ = sight_search(pick, vis, safety, view_distance, rng, n_directions)
         if reachable is not None and len(cand):
             cand = cand.take(np.nonzero(reachable(cand.position))[0])
         if len(cand) == 0:

@@ -2,7 +2,7 @@
 
 The facets the coverage is measured on are the file's triangles after units, scale and up-axis
 (vertices merged, nothing else changed). A repaired copy (degenerate and duplicate faces dropped)
-gives the watertight test and the body count. Winding is not repaired: the planner judges each
+gives the watertight test and the body count, and is not kept. Winding is not repaired: the planner judges each
 facet's outward side by the occupancy (occupancy.oriented_facets), which badly wound meshes do not
 fool (trimesh's fix_winding and fix_inversion cost 0.75 s at 500k triangles for nothing read).
 """
@@ -36,8 +36,7 @@ class LoadedMesh:
     """The structure, in metres, z up: `surface` holds the triangles coverage is measured on."""
 
     surface: trimesh.Trimesh          # as loaded (after units/scale/up-axis), vertices merged
-    repaired: trimesh.Trimesh         # degenerate/duplicate faces dropped
-    watertight: bool
+    watertight: bool                  # of the surface less its degenerate and duplicate faces
     bodies: int
     sha256: str
     filename: str | None = None
@@ -132,8 +131,9 @@ def load_mesh(source: bytes | str | os.PathLike | trimesh.Trimesh, params: PlanP
             raise MeshError("the mesh file is empty", code="mesh_empty")
         ftype = detect_format(data, filename)
         hasher = hashlib.sha256(data)
-        if ftype == "gltf" and folder is not None:
-            for path in _external_buffers(data, folder):   # the geometry is in them: the digest covers them
+        if ftype == "gltf":
+            # raises when they cannot be read; the geometry is in them, so the digest covers them
+            for path in _external_buffers(data, folder):
                 with open(path, "rb") as fh:
                     hasher.update(fh.read())
         digest = hasher.hexdigest()
@@ -190,7 +190,7 @@ def load_mesh(source: bytes | str | os.PathLike | trimesh.Trimesh, params: PlanP
             "the mesh is not watertight (open or a triangle soup): planned on a voxel occupancy that "
             "closes small holes; check the result around openings"
         )
-    return LoadedMesh(surface=surface, repaired=repaired, watertight=watertight, bodies=bodies,
+    return LoadedMesh(surface=surface, watertight=watertight, bodies=bodies,
                       winding_consistent=winding_consistent,
                       sha256=digest, filename=filename, warnings=warnings)
 
@@ -262,8 +262,7 @@ def _external_buffers(data: bytes, folder: str | None) -> list[str]:
 def _parse(data: bytes, ftype: str, max_triangles: int, folder: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     if ftype in ("glb", "gltf"):
         _check_gltf_size(data, ftype, max_triangles)
-    if ftype == "gltf":
-        _external_buffers(data, folder)   # raises when they cannot be read
+    # (a .gltf's buffer files were checked by load_mesh: _external_buffers)
     resolver = trimesh.resolvers.FilePathResolver(folder) if folder is not None and ftype == "gltf" else None
     try:
         loaded = trimesh.load(io.BytesIO(data), file_type=ftype, force=None, process=False, resolver=resolver)

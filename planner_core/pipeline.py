@@ -74,6 +74,14 @@ def check_voxel_grid(extents, params: PlanParams) -> float:
     return voxel
 
 
+def visibility_model(loaded: LoadedMesh, V: np.ndarray, F: np.ndarray, caster: RayCaster,
+                     judged_normals: np.ndarray, params: PlanParams) -> VisibilityModel:
+    """The camera model of a plan: the cone and range of the parameters, and on a closed mesh the
+    outward normals that spare the rays of back-facing vertices."""
+    return VisibilityModel(V, F, caster, params.fov_deg, params.effective_max_range,
+                           closed_outward_normals(V, F, judged_normals, loaded.watertight, loaded.winding_consistent))
+
+
 def _survey_message(survey: dict, params: PlanParams, coverage: float, n_inspectable: int) -> str:
     """The sight survey in words: where the unseen facets are and what would reach them."""
     est = "about " if survey["searched"] < survey["unseen"] else ""
@@ -151,8 +159,7 @@ def run_pipeline(mesh, params=None, progress=None, filename=None) -> Plan:
     done("skeleton")
 
     safety = SafetyModel(V, F, occ, params.safe_distance, ground_z)
-    vis = VisibilityModel(V, F, caster, params.fov_deg, params.effective_max_range,
-                          closed_outward_normals(V, F, judged_normals, loaded.watertight, loaded.winding_consistent))
+    vis = visibility_model(loaded, V, F, caster, judged_normals, params)
     pool = _Pool()
     push_limit = params.view_distance
 

@@ -44,28 +44,34 @@ def broker_transport(celery_app) -> str:
 def pending_plan_ids(celery_app, queue: str) -> set[str] | None:
     try:
         options = celery_app.conf.broker_transport_options or {}
-        transport = broker_transport(celery_app)
-        if transport == "filesystem":
-            folder = options.get("data_folder_in")
-            ids = set()
-            for entry in os.scandir(folder):
-                if entry.name.endswith(f".{queue}.msg"):
-                    try:
-                        with open(entry.path, "rb") as fh:
-                            ids.add(_task_id(fh.read()))
-                    except OSError:       # taken by a worker meanwhile
-                        continue
-            return ids - {None}
-        if transport == "redis":
-            with celery_app.connection_for_write() as conn:
-                channel = conn.default_channel
-                client = channel.client
-                ids = set()
-                for key in {channel._q_for_pri(queue, pri) for pri in channel.priority_steps}:
-                    ids.update(_task_id(raw) for raw in client.lrange(key, 0, -1))
-                ids.update(_task_id(raw) for raw in client.hvals(channel.unacked_key))
-                return ids - {None}
+        with celery_app.connection_for_write() as conn:
+            return _pending(conn, options, queue)
     except Exception as exc:
         log.warning("could not list the broker's waiting messages (%s: %s): republishing by age",
                     exc.__class__.__name__, str(exc)[:200])
+    return None
+
+
+def _pending(conn, options: dict, queue: str) -> set[str] | None:
+    """The plan ids waiting in the broker behind connection `conn`; None for a broker it cannot read."""
+    transport = conn.transport.driver_type
+    if transport == "filesystem":
+        folder = options.get("data_folder_in")
+        ids = set()
+        for entry in os.scandir(folder):
+            if entry.name.endswith(f".{queue}.msg"):
+                try:
+                    with open(entry.path, "rb") as fh:
+                        ids.add(_task_id(fh.read()))
+                except OSError:       # taken by a worker meanwhile
+                    continue
+        return ids - {None}
+    if transport == "redis":
+        channel = conn.default_channel
+        client = channel.client
+        ids = set()
+        for key in {channel._q_for_pri(queue, pri) for pri in channel.priority_steps}:
+            ids.update(_task_id(raw) for raw in client.lrange(key, 0, -1))
+        ids.update(_task_id(raw) for raw in client.hvals(channel.unacked_key))
+        return ids - {None}
     return None

@@ -19,11 +19,11 @@ import numpy as np
 from planner_core.load import LoadedMesh
 from planner_core.occupancy import build_occupancy, oriented_facets
 from planner_core.params import PlanParams
-from planner_core.pipeline import check_voxel_grid
+from planner_core.pipeline import check_voxel_grid, visibility_model
 from planner_core.raycast import RayCaster
 from planner_core.route import DetourPlanner, Stop, finalize
 from planner_core.safety import SafetyModel
-from planner_core.visibility import VisibilityModel, closed_outward_normals
+from planner_core.visibility import VisibilityModel
 
 
 @dataclass
@@ -62,8 +62,7 @@ def build_models(loaded: LoadedMesh, params: PlanParams) -> Models:
     # outward normals and the inspectable facets: the pipeline's own definition
     normal, centre, ground_facets = oriented_facets(V, F, occ, ground_z, params.safe_distance)
     safety = SafetyModel(V, F, occ, params.safe_distance, ground_z)
-    vis = VisibilityModel(V, F, caster, params.fov_deg, params.effective_max_range,
-                          closed_outward_normals(V, F, normal, loaded.watertight, loaded.winding_consistent))
+    vis = visibility_model(loaded, V, F, caster, normal, params)
     detours = DetourPlanner(safety, surface.bounds, margin=params.view_distance + 2 * params.safe_distance)
     return Models(params, V, F, ground_z, voxel, caster, occ, safety, vis, detours, normal, centre,
                   ~ground_facets, np.asarray(surface.area_faces))
