@@ -13,10 +13,9 @@ from fastapi import Depends, Request
 
 from storage import Database, Settings
 
-from .auth import Caller, Keys, RateLimiter, authenticate
+from .auth import Caller, authenticate
 from .meshcheck import MeshChecker
 from .queue import PlanQueue
-from .resource_cache import ResourceCache
 
 
 def from_state(name: str):
@@ -33,17 +32,14 @@ SettingsDep = Annotated[Settings, Depends(from_state("settings"))]
 DatabaseDep = Annotated[Database, Depends(from_state("db"))]
 QueueDep = Annotated[PlanQueue, Depends(from_state("queue"))]
 MeshCheckerDep = Annotated[MeshChecker, Depends(from_state("mesh_checker"))]
-KeysDep = Annotated[Keys, Depends(from_state("keys"))]
-LimiterDep = Annotated[RateLimiter, Depends(from_state("limiter"))]
-FailureLimiterDep = Annotated[RateLimiter, Depends(from_state("failure_limiter"))]     # failed authentications
-ResourceCacheDep = Annotated[ResourceCache, Depends(from_state("resource_cache"))]
 
 
-async def current_caller(request: Request, keys: KeysDep, limiter: LimiterDep,
-                         failures: FailureLimiterDep) -> Caller:
+async def current_caller(request: Request) -> Caller:
     """The caller of a /plans* route: 401 without a valid key (where keys are needed), 429 over its rate or
-    past its address's failed authentications."""
-    return await authenticate(request, keys, limiter, failures)
+    past its address's failed authentications. It reads the keys and the limiters off `app.state` itself:
+    every request has a caller, and each dependency FastAPI solves adds to every request's cost."""
+    state = request.app.state
+    return await authenticate(request, state.keys, state.limiter, state.failure_limiter)
 
 
 CallerDep = Annotated[Caller, Depends(current_caller)]

@@ -19,15 +19,15 @@ from sqlalchemy.exc import IntegrityError
 from planner_core import PlanParams
 from storage import (ACTIVE_STATUSES, FINISHED_STATUSES, Database, MeshRow, ObstacleRow, PlanRow, PlanStatus, Settings,
                      utcnow)
-from storage.resources import (ANY_RESOURCE, ANY_VERSION, ONE_RESOURCE, ONE_VERSION, RESOURCES, load_resources,
-                               plan_resource, resource_version, row_resource)
+from storage.resources import (ANY_RESOURCE, ONE_RESOURCE, RESOURCES, load_resources, plan_resource, read_version,
+                               row_resource)
 from storage.webhooks import WebhookRefused, check_webhook_url, parse_networks
 
 from .auth import Caller
 from .errors import ApiError, field_errors, plan_not_found
 from .meshcheck import MeshChecker
 from .queue import PlanQueue
-from .resource_cache import ResourceCache
+from .resource_cache import Rendered, ResourceCache
 from .upload import PlanUpload
 
 log = logging.getLogger("spiral_inspect.api")
@@ -61,24 +61,31 @@ def render_json(content) -> bytes:
     return json.dumps(content, ensure_ascii=False, allow_nan=False, indent=None, separators=(",", ":")).encode()
 
 
-def resource_body(db: Database, cache: ResourceCache, plan_id: str, who: Caller) -> bytes:
-    """GET /plans/<id>'s body: a finished plan's from the cache once its row, read again for `who`, shows
-    the cached version (api.resource_cache); otherwise built: one query, two when a cached entry is stale."""
+async def poll_resource(db: Database, cache: ResourceCache, plan_id: str, who: Caller) -> Rendered:
+    """GET /plans/<id>'s body and ETag. Polling is the service's hot path: on SQLite the reads are a local
+    file's and take microseconds, so they run on the event loop; PostgreSQL's go to the threadpool (a
+    network round trip must not hold up the process's other requests)."""
+    if db.is_sqlite:
+        return resource_rendered(db, cache, plan_id, who)
+    return await run_in_threadpool(resource_rendered, db, cache, plan_id, who)
+
+
+def resource_rendered(db: Database, cache: ResourceCache, plan_id: str, who: Caller) -> Rendered:
+    """The plan's version first (for `who`: the one query of a cached finished plan); the resource built
+    only when the cache holds none of that version (api.resource_cache). A body cached is never older than
+    the version it is kept with: the version is read before it."""
     with db.read() as conn:
-        if plan_id in cache:
-            query, params = (ANY_VERSION, {"plan_id": plan_id}) if who.admin else \
-                (ONE_VERSION, {"plan_id": plan_id, "owner": who.owner})
-            row = conn.execute(query, params).first()
-            if row is None:
-                raise plan_not_found(plan_id)
-            body = cache.get(plan_id, resource_version(row))
-            if body is not None:
-                return body
+        version = read_version(conn, plan_id, None if who.admin else who.owner)
+        if version is None:
+            raise plan_not_found(plan_id)
+        finished = version[0] in FINISHED_STATUSES
+        if finished and (hit := cache.get(plan_id, version)) is not None:
+            return hit
         row = _resource_row(conn, plan_id, who)
-    body = render_json(row_resource(row))
-    if row.status in FINISHED_STATUSES:
-        cache.put(plan_id, resource_version(row), body)      # the version of the very row the body was built from
-    return body
+    rendered = Rendered.of(render_json(row_resource(row)))
+    if finished:
+        cache.put(plan_id, version, rendered)
+    return rendered
 
 
 def require_succeeded(conn, plan_id: str, who: Caller) -> None:

@@ -11,23 +11,35 @@ their resource changes with progress.
 
 from __future__ import annotations
 
+import hashlib
 import threading
 from collections import OrderedDict
+from typing import NamedTuple
+
+
+class Rendered(NamedTuple):
+    """A plan resource's JSON body and its ETag (a digest of the body, computed once)."""
+    body: bytes
+    etag: str
+
+    @classmethod
+    def of(cls, body: bytes) -> "Rendered":
+        return cls(body, '"' + hashlib.sha256(body).hexdigest()[:32] + '"')
 
 
 class ResourceCache:
-    """A least-recently-used map plan id -> (version, body) of at most `size` entries; size 0: off."""
+    """A least-recently-used map plan id -> (version, rendered resource) of at most `size` entries; size 0: off."""
 
     def __init__(self, size: int):
         self.size = size
-        self._entries: OrderedDict[str, tuple[tuple, bytes]] = OrderedDict()
+        self._entries: OrderedDict[str, tuple[tuple, Rendered]] = OrderedDict()
         self._lock = threading.Lock()       # the threadpool (PostgreSQL reads) and the event loop share it
 
     def __contains__(self, plan_id: str) -> bool:
         return plan_id in self._entries
 
-    def get(self, plan_id: str, version: tuple) -> bytes | None:
-        """The body kept for `plan_id` at `version`, else None (an entry of another version is dropped)."""
+    def get(self, plan_id: str, version: tuple) -> Rendered | None:
+        """What is kept for `plan_id` at `version`, else None (an entry of another version is dropped)."""
         with self._lock:
             hit = self._entries.get(plan_id)
             if hit is None:
@@ -38,11 +50,11 @@ class ResourceCache:
             self._entries.move_to_end(plan_id)
             return hit[1]
 
-    def put(self, plan_id: str, version: tuple, body: bytes) -> None:
+    def put(self, plan_id: str, version: tuple, rendered: Rendered) -> None:
         if self.size <= 0:
             return
         with self._lock:
-            self._entries[plan_id] = (version, body)
+            self._entries[plan_id] = (version, rendered)
             self._entries.move_to_end(plan_id)
             while len(self._entries) > self.size:
                 self._entries.popitem(last=False)

@@ -76,9 +76,9 @@ def run_serve(args) -> int:
 
     from storage import get_settings
 
-    workers = args.workers or get_settings().api_workers
-    uvicorn.run("api.app:create_app", factory=True, host=args.host, port=args.port, workers=workers,
-                log_level=args.log_level)
+    settings = get_settings()
+    uvicorn.run("api.app:create_app", factory=True, host=args.host, port=args.port,
+                workers=args.workers or settings.api_workers, loop=settings.api_loop, log_level=args.log_level)
     return 0
 
 

@@ -48,6 +48,8 @@ def _configure_sqlite(engine: Engine) -> None:
     def _on_begin(conn):
         # writers take the write lock up front: a deferred transaction that upgrades later can fail
         # at once with SQLITE_BUSY instead of waiting for busy_timeout
+        if conn.get_execution_options().get("sqlite_autocommit"):
+            return      # a read: each statement on its own, as on PostgreSQL (no BEGIN/ROLLBACK per read)
         mode = "IMMEDIATE" if conn.get_execution_options().get("sqlite_write") else "DEFERRED"
         conn.exec_driver_sql(f"BEGIN {mode}")
 
@@ -60,8 +62,8 @@ class Database:
         self.engine = make_engine(database_url)
         self.is_sqlite = self.engine.dialect.name == "sqlite"
         self._write = sessionmaker(self.engine.execution_options(sqlite_write=True), expire_on_commit=False)
-        # reads run each statement on its own (no BEGIN/ROLLBACK round trips on PostgreSQL)
-        self._reader = self.engine if self.is_sqlite else self.engine.execution_options(isolation_level="AUTOCOMMIT")
+        # reads run each statement on its own (no BEGIN/ROLLBACK round trips), on both databases
+        self._reader = self.engine.execution_options(sqlite_autocommit=True) if self.is_sqlite else self.engine.execution_options(isolation_level="AUTOCOMMIT")
 
     @contextmanager
     def write(self) -> Iterator[Session]:

@@ -3,6 +3,7 @@ layer the API and the worker share, so both send the same document."""
 
 from __future__ import annotations
 
+import functools
 import json
 from datetime import datetime, timezone
 
@@ -93,20 +94,35 @@ def row_resource(r) -> dict:
                          bool(r.gsd_stored))
 
 
-def resource_version(r) -> tuple:
-    """What a cached resource of a finished plan is checked against (VERSION below), from a row of RESOURCES
-    or of VERSION: the worker writes the result with the status and finished_at, the webhook's deliveries
-    come after it, and a result may be stored without its coverage (before revision 0002, or by hand)."""
-    return (r.status, iso(r.finished_at), bool(r.coverage_stored), r.webhook_state,
-            json.dumps(r.webhook_attempts, sort_keys=True) if r.webhook_attempts else None)
-
-
-# a plan's version: primary-key lookups, for the caller's owner
+# a plan's version: what a cached resource of a finished plan is checked against. The worker writes the
+# result with the status and finished_at, the webhook's deliveries come after it, and a result may be
+# stored without its coverage (before revision 0002, or by hand). Primary-key lookups, for one owner or any.
 VERSION = (select(PlanRow.status, PlanRow.finished_at, ResultRow.facet_covered.is_not(None).label("coverage_stored"),
                   PlanRow.webhook_state, PlanRow.webhook_attempts)
            .outerjoin(ResultRow, ResultRow.plan_id == PlanRow.id))
 ONE_VERSION = VERSION.where(PlanRow.id == bindparam("plan_id"), PlanRow.owner == bindparam("owner"))
 ANY_VERSION = VERSION.where(PlanRow.id == bindparam("plan_id"))
+
+
+@functools.cache
+def _driver_sql(dialect_name: str, owned: bool) -> tuple[str, tuple[str, ...] | None]:
+    """VERSION compiled once for a driver: its SQL and, for positional parameter styles, the parameter names
+    in order."""
+    from sqlalchemy.dialects import postgresql, sqlite
+
+    dialect = {"sqlite": sqlite.dialect, "postgresql": postgresql.psycopg.dialect}[dialect_name]()
+    compiled = (ONE_VERSION if owned else ANY_VERSION).compile(dialect=dialect)
+    return compiled.string, (tuple(compiled.positiontup) if compiled.positiontup else None)
+
+
+def read_version(conn, plan_id: str, owner: str | None) -> tuple | None:
+    """The version of plan `plan_id` (of `owner`; None: of any owner) as the driver gives its columns (the
+    first is the status), or None when there is no such plan. A cached poll's one query: run as driver SQL,
+    since SQLAlchemy's per-execution parameter processing would cost more than the lookup itself."""
+    sql, names = _driver_sql(conn.dialect.name, owner is not None)
+    params = {"plan_id": plan_id, "owner": owner}
+    row = conn.exec_driver_sql(sql, tuple(params[n] for n in names) if names else params).first()
+    return None if row is None else tuple(row)
 
 
 def load_resource(conn, plan_id: str) -> dict | None:

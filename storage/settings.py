@@ -71,6 +71,9 @@ class Settings(BaseSettings):
     rate_limit_burst: int = Field(200, ge=1, description="Requests a key may send at once before the rate applies.")
     api_workers: int = Field(2, ge=1, description="API (uvicorn) processes `spiral-inspect serve` runs; each has its "
                              "own rate limiter, key cache and resource cache.")
+    api_loop: Literal["asyncio", "uvloop"] = Field(
+        "asyncio", description="The API processes' event loop. asyncio's serves many keep-alive clients in turn; "
+        "uvloop's answers more requests per second but lets some clients wait far longer (bench/results/get.md).")
     resource_cache_size: int = Field(1000, ge=0, description="Finished plans' resources each API process keeps "
                                      "rendered (checked against the plan's row on every GET); 0: no cache.")
     cors_origins: str = Field("", description="Comma-separated origins allowed by CORS; empty (default): CORS off.")

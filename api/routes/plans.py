@@ -3,7 +3,6 @@ the work)."""
 
 from __future__ import annotations
 
-import hashlib
 from typing import Annotated
 
 from fastapi import APIRouter, Header, Query, Request
@@ -13,7 +12,7 @@ from sqlalchemy import select
 from storage import ExportRow, PlanStatus, ResultRow
 
 from .. import plans, schemas
-from ..deps import CallerDep, DatabaseDep, MeshCheckerDep, QueueDep, ResourceCacheDep, SettingsDep
+from ..deps import CallerDep, DatabaseDep, MeshCheckerDep, QueueDep, SettingsDep, current_caller
 from ..exports_status import missing_export_error
 from ..schemas import ERRORS, POST_BODY
 from ..upload import read_request_upload
@@ -41,10 +40,6 @@ async def post_plan(request: Request, who: CallerDep, db: DatabaseDep, queue: Qu
     return accepted(resource, replayed)
 
 
-def etag_of(body: bytes) -> str:
-    return '"' + hashlib.sha256(body).hexdigest()[:32] + '"'
-
-
 def matches(if_none_match: str | None, etag: str) -> bool:
     """Whether an If-None-Match header names `etag` (weak comparison, as RFC 9110 asks for GET)."""
     if not if_none_match:
@@ -53,19 +48,34 @@ def matches(if_none_match: str | None, etag: str) -> bool:
     return "*" in tags or etag in tags
 
 
-@router.get("/{plan_id}", summary="A plan's status, progress and links",
-            description="With `If-None-Match` naming the `ETag` of an earlier answer: 304 and no body while the "
-                        "plan is unchanged, a cheap poll.",
-            responses={200: {"model": schemas.PlanResource, "headers": {"ETag": {"schema": {"type": "string"}}}},
-                       304: {"description": "Unchanged since the answer with this ETag."}, **ERRORS})
-def get_plan(plan_id: str, who: CallerDep, db: DatabaseDep, cache: ResourceCacheDep,
-             if_none_match: Annotated[str | None, Header(include_in_schema=False)] = None):
-    # in the threadpool: on a busy machine the threads get more CPU than one event loop would
-    body = plans.resource_body(db, cache, plan_id, who)
-    etag = etag_of(body)
-    if matches(if_none_match, etag):
-        return Response(status_code=304, headers={"ETag": etag})
-    return Response(body, media_type="application/json", headers={"ETag": etag})
+async def poll_plan(request: Request) -> Response:
+    """GET /plans/<id>: a plan's status, progress and links, with its ETag (If-None-Match: 304, no body).
+
+    What integrators poll, so it is a plain Starlette route: FastAPI's parameter and dependency handling
+    would cost more than the answer. The same caller, errors and security headers as every route."""
+    who = await current_caller(request)
+    state = request.app.state
+    resource = await plans.poll_resource(state.db, state.resource_cache, request.path_params["plan_id"], who)
+    if matches(request.headers.get("if-none-match"), resource.etag):
+        return Response(status_code=304, headers={"ETag": resource.etag})
+    return Response(resource.body, media_type="application/json", headers={"ETag": resource.etag})
+
+
+router.add_route(router.prefix + "/{plan_id}", poll_plan, methods=["GET"], include_in_schema=False)
+
+# poll_plan as the OpenAPI document shows it (routes/service.py's openapi_document adds it): declared,
+# never mounted
+poll_documentation = APIRouter(prefix="/plans", tags=["plans"])
+
+
+@poll_documentation.get(
+    "/{plan_id}", summary="A plan's status, progress and links",
+    description="With `If-None-Match` naming the `ETag` of an earlier answer: 304 and no body while the plan is "
+                "unchanged, a cheap poll.",
+    responses={200: {"model": schemas.PlanResource, "headers": {"ETag": {"schema": {"type": "string"}}}},
+               304: {"description": "Unchanged since the answer with this ETag."}, **ERRORS})
+def get_plan(plan_id: str, who: CallerDep, if_none_match: Annotated[str | None, Header()] = None):
+    raise NotImplementedError("documentation only: poll_plan serves this route")
 
 
 @router.get("/{plan_id}/plan", summary="The plan document (spiral-inspect/plan@1)",

@@ -74,7 +74,10 @@ def openapi_document(app: FastAPI) -> dict:
     if app.openapi_schema is None:
         from fastapi.openapi.utils import get_openapi
 
-        doc = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+        from .plans import poll_documentation
+
+        doc = get_openapi(title=app.title, version=app.version, description=app.description,
+                          routes=[*app.routes, *poll_documentation.routes])
         components = doc.setdefault("components", {}).setdefault("schemas", {})
         params_schema = PlanParams.model_json_schema(ref_template="#/components/schemas/{model}")
         components.update(params_schema.pop("$defs", {}))
