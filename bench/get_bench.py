@@ -30,7 +30,7 @@ import uvloop
 
 from bench.load_bench import SMALL, get_storm
 from bench.machine_reference import reference
-from bench.service_bench import Deployment, write_results
+from bench.service_bench import Deployment, produced_by, write_results
 from spiral_inspect.service_stack import REPO, wait_for_status
 
 RESULTS = REPO / "bench" / "results" / "get.md"
@@ -148,12 +148,9 @@ def main(argv=None) -> int:
                 c.__exit__()
             if args.base:
                 subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(tmp / "base")])
-    extra = " ".join(argv if argv is not None else sys.argv[1:])
     lines = [
         "# GET /plans/<id> throughput (issue 14)", "",
-        f"Produced by `.venv/bin/python -m bench.get_bench{' ' + extra if extra else ''}` on "
-        f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} CPUs, Python {sys.version.split()[0]}. "
-        f"Load average (1 min) {load0[0]:.1f} before, {', '.join(f'{x:.1f}' for x in loads)} after each round: other "
+        f"{produced_by('bench.get_bench', argv)}. Load average (1 min) {load0[0]:.1f} before, {', '.join(f'{x:.1f}' for x in loads)} after each round: other "
         f"jobs share this machine's CPUs, so compare rows of this run only. Machine reference "
         f"(bench.machine_reference) at the start: {ref0}.", "",
         f"Closed loop: every client holds one keep-alive connection and sends {args.per_client} GETs back to back; "

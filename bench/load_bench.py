@@ -27,7 +27,7 @@ from pathlib import Path
 import httpx
 import psycopg
 
-from bench.service_bench import MESHES, Deployment, write_results
+from bench.service_bench import MESHES, Deployment, produced_by, write_results
 from spiral_inspect.service_stack import wait_for_status
 
 RESULTS = Path(__file__).resolve().parent / "results" / "load.md"
@@ -210,11 +210,9 @@ def main(argv=None) -> int:
         ok, lines = report(r, args, label)
         all_ok &= ok
         sections += lines
-    extra = " ".join(argv if argv is not None else sys.argv[1:])
     lines = [
         "# Load: concurrent GETs and POSTs (issue 5)", "",
-        f"Produced by `.venv/bin/python -m bench.load_bench{' ' + extra if extra else ''}` on "
-        f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} CPUs; one uvicorn, "
+        f"{produced_by('bench.load_bench', argv)}; one uvicorn, "
         f"{args.workers} Celery workers, PostgreSQL and Redis on this machine (loopback). Load average (1 min) "
         f"{load_before[0]:.1f} before, {os.getloadavg()[0]:.1f} after: other jobs share this machine's CPUs.", "",
         "Checked in each run: every request answered (2xx, or 429/503 with Retry-After; no connection error), every "

@@ -148,6 +148,14 @@ def throughput(kind: str, workdir: Path, workers: int, plans: int) -> dict:
     return {"kind": kind, "workers": workers, "plans": plans, "seconds": wall, "per_minute": plans * 60 / wall}
 
 
+def produced_by(module: str, argv: list[str] | None) -> str:
+    """A results page's first words: the command (with its arguments), when, and on how many CPUs."""
+    extra = " ".join(argv if argv is not None else sys.argv[1:])
+    return (f"Produced by `.venv/bin/python -m {module}{' ' + extra if extra else ''}` on "
+            f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} CPUs, "
+            f"Python {sys.version.split()[0]}")
+
+
 def write_results(path: Path, lines: list[str]) -> None:
     """A results page: written to `path` and printed."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -178,12 +186,9 @@ def main(argv=None) -> int:
                for kind, w in (("distributed", 1), ("distributed", 2), ("embedded", 1))]
         tput = [throughput("distributed", workdir, w, args.plans) for w in (1, 2)]
 
-    extra = " ".join(argv if argv is not None else sys.argv[1:])
-    command = f"`make bench-service` (= `.venv/bin/python -m bench.service_bench{' ' + extra if extra else ''}`)"
     lines = [
         "# Planning service benchmark", "",
-        f"Produced by {command} on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
-        f"{os.cpu_count()} CPUs, Python {sys.version.split()[0]}; API, workers, PostgreSQL and Redis on this machine "
+        f"{produced_by('bench.service_bench', argv)} (`make bench-service`); API, workers, PostgreSQL and Redis on this machine "
         f"(loopback). Load average (1 min) {load_before[0]:.1f} before, {os.getloadavg()[0]:.1f} after: other "
         "processes on the machine take CPU from these figures.", "",
         "## Service overhead: POST -> succeeded minus the planner's own time (eth_bigben, target <= 0.3 s)", "",
