@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import os
 import resource
 import statistics
@@ -55,8 +56,39 @@ def client_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def storm(port: int, path: str, clients: int, per_client: int, api_pid: int) -> dict:
+# wrk's summary as JSON: requests, seconds, latency percentiles (microseconds), non-2xx/3xx and socket errors
+WRK_REPORT = """done = function(summary, latency, requests)
+  local e = summary.errors
+  io.write(string.format('\\nJSON {"requests": %d, "us": %d, "p50": %d, "p95": %d, "p99": %d, "bad_status": %d, '
+    .. '"socket_errors": %d}\\n', summary.requests, summary.duration, latency:percentile(50),
+    latency:percentile(95), latency:percentile(99), e.status, e.connect + e.read + e.write + e.timeout))
+end
+"""
+
+
+def wrk_storm(port: int, path: str, clients: int, seconds: float) -> dict:
+    """`clients` keep-alive HTTP/1.1 connections of wrk (one thread) for `seconds`. wrk, not `ab -k`: ab
+    sends HTTP/1.0, which uvicorn never keeps alive, so ab measures a new connection per request."""
+    with tempfile.NamedTemporaryFile("w", suffix=".lua") as script:
+        script.write(WRK_REPORT)
+        script.flush()
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        out = subprocess.run(["wrk", "-t1", f"-c{clients}", f"-d{seconds}s", "-s", script.name,
+                              f"http://127.0.0.1:{port}{path}"], capture_output=True, text=True, check=True).stdout
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    w = json.loads(out.rsplit("JSON ", 1)[1])
+    return {"requests": w["requests"], "rps": w["requests"] / (w["us"] / 1e6), "p50_ms": w["p50"] / 1000,
+            "p95_ms": w["p95"] / 1000, "p99_ms": w["p99"] / 1000, "statuses": {"not 2xx/3xx": w["bad_status"]},
+            "socket_errors": w["socket_errors"], "not_ok": w["bad_status"] + w["socket_errors"],
+            "client_cpu_s": (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)}
+
+
+def storm(port: int, path: str, clients: int, per_client: int, api_pid: int, client: str = "python") -> dict:
     server0, client0 = cpu_seconds(api_pid), client_cpu()
+    if client == "wrk":
+        r = wrk_storm(port, path, clients, seconds=max(3.0, per_client * clients / 1000))
+        r["server_cpu_s"] = cpu_seconds(api_pid) - server0
+        return r
     with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:
         r = runner.run(get_storm("127.0.0.1", port, path, clients, per_client))
     r["server_cpu_s"], r["client_cpu_s"] = cpu_seconds(api_pid) - server0, client_cpu() - client0
@@ -65,30 +97,24 @@ def storm(port: int, path: str, clients: int, per_client: int, api_pid: int) -> 
 
 
 class Config:
-    """One deployment of one code version with a number of API processes, kept running for every round."""
+    """One deployment of one code version with a number of API processes. Its stack runs only during its
+    rounds: one stack at a time, so the stacks neither share the CPUs nor PostgreSQL's connections."""
 
     def __init__(self, label: str, kind: str, api_workers: int, repo: Path, workdir: Path):
         self.label, self.kind, self.api_workers, self.repo = label, kind, api_workers, repo
         # no space in the folder: it goes into the filesystem broker's URL
-        folder = workdir / f"{label.split()[0]}-{kind}-{api_workers}"
-        self.deployment = Deployment(kind, folder, api_workers=api_workers, repo=repo)
+        self.folder = workdir / f"{label.split()[0]}-{kind}-{api_workers}"
         self.runs: dict[int, list[dict]] = {}
 
-    def __enter__(self) -> "Config":
-        self.stack = self.deployment.__enter__()
-        with httpx.Client(base_url=self.stack.url, timeout=60) as client:
-            r = client.post("/plans", files={"mesh": (SMALL.name, SMALL.read_bytes())})
-            self.path = r.raise_for_status().headers["location"]
-            assert wait_for_status(client, r.json()["id"], timeout=300)["status"] == "succeeded"
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.deployment.__exit__()
-
-    def round(self, clients: list[int], per_client: int) -> None:
-        storm(self.stack.port, self.path, max(clients), 5, self.stack.api.pid)     # warm every connection path
-        for n in clients:
-            self.runs.setdefault(n, []).append(storm(self.stack.port, self.path, n, per_client, self.stack.api.pid))
+    def round(self, clients: list[int], per_client: int, client: str) -> None:
+        with Deployment(self.kind, self.folder, api_workers=self.api_workers, repo=self.repo) as stack:
+            with httpx.Client(base_url=stack.url, timeout=60) as client:
+                r = client.post("/plans", files={"mesh": (SMALL.name, SMALL.read_bytes())})
+                path = r.raise_for_status().headers["location"]
+                assert wait_for_status(client, r.json()["id"], timeout=300)["status"] == "succeeded"
+            storm(stack.port, path, max(clients), 5, stack.api.pid)     # warm every connection path
+            for n in clients:
+                self.runs.setdefault(n, []).append(storm(stack.port, path, n, per_client, stack.api.pid, client))
 
 
 def worktree(rev: str, where: Path) -> Path:
@@ -124,6 +150,9 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="rounds (each configuration once per round)")
     parser.add_argument("--deployments", nargs="+", default=["embedded", "distributed"])
     parser.add_argument("--api-workers", type=int, nargs="+", default=[1, 2], help="API process counts to measure")
+    parser.add_argument("--client", choices=["python", "wrk"], default="python",
+                        help="the load: this module's asyncio client (closed loop, --per-client GETs each) or wrk "
+                             "(Debian package wrk; for --per-client x clients / 1000 seconds, at least 3)")
     parser.add_argument("--base", help="also measure this commit's code (before/after in one run)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
@@ -136,16 +165,12 @@ def main(argv=None) -> int:
         configs = [Config(label, kind, w, repo, tmp) for label, repo in codes for kind in args.deployments
                    for w in args.api_workers]
         try:
-            for c in configs:
-                c.__enter__()
             loads = []
             for _ in range(args.repeats):
                 for c in configs:
-                    c.round(args.clients, args.per_client)
+                    c.round(args.clients, args.per_client, args.client)
                 loads.append(os.getloadavg()[0])
         finally:
-            for c in configs:
-                c.__exit__()
             if args.base:
                 subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(tmp / "base")])
     lines = [
@@ -153,8 +178,11 @@ def main(argv=None) -> int:
         f"{produced_by('bench.get_bench', argv)}. Load average (1 min) {load0[0]:.1f} before, {', '.join(f'{x:.1f}' for x in loads)} after each round: other "
         f"jobs share this machine's CPUs, so compare rows of this run only. Machine reference "
         f"(bench.machine_reference) at the start: {ref0}.", "",
-        f"Closed loop: every client holds one keep-alive connection and sends {args.per_client} GETs back to back; "
-        "all clients start at once. Rate limit off (RATE_LIMIT_PER_S=0), one worker per deployment, a succeeded plan "
+        (f"Client: wrk (one thread, HTTP/1.1 keep-alive), each client one connection, for "
+         f"{max(3.0, args.per_client * max(args.clients) / 1000):.0f} s or so a run. " if args.client == "wrk" else
+         f"Closed loop: every client holds one keep-alive connection and sends {args.per_client} GETs back to back; "
+         "all clients start at once. ") +
+        "Every configuration's stack runs only during its own rounds. Rate limit off (RATE_LIMIT_PER_S=0), one worker per deployment, a succeeded plan "
         "(eth_hoa_hakanaia). Medians of the rounds (requests/s: range in brackets). *server CPU / client CPU*: CPU "
         "seconds of every API process over the benchmark client's (a ratio well above 1 means the client is not what "
         "limits the figures). *not 200*: answers other than 200 and connection errors, summed over the rounds.", "",

@@ -10,6 +10,8 @@ command -v redis-server >/dev/null 2>&1 || need+=(redis-server)
 [ -e /usr/share/proj/egm96_15.gtx ] || need+=(proj-data)
 # headless browser for the plan viewer test (tests/service/test_viewer.py); WebGL through its SwiftShader
 [ -x /usr/bin/chromium ] || need+=(chromium)
+# HTTP/1.1 keep-alive load for bench/get_bench.py --client wrk (make bench-service)
+command -v wrk >/dev/null 2>&1 || need+=(wrk)
 if [ ${#need[@]} -gt 0 ]; then
   echo "system-deps: installing ${need[*]}"
   export DEBIAN_FRONTEND=noninteractive
