@@ -70,6 +70,9 @@ class PlanLinks(BaseModel):
                                  "stored before coverage was kept (revision 0002_facet_coverage).")
     gsd: str | None = Field(None, description="The finest GSD per facet, once succeeded; null in the paper's mode "
                             "(no `camera`) and for plans stored before revision 0007_facet_gsd.")
+    obstacles: list[str] = Field(default_factory=list, description="The obstacle meshes uploaded with the plan "
+                                 "(multipart `obstacles`, in upload order) as binary buffers in the structure's frame, "
+                                 "once succeeded.")
     exports: dict[str, str] = Field(description="format -> URL of each stored export (empty until succeeded).")
 
 

@@ -9,7 +9,7 @@ from datetime import datetime, timezone
 
 from sqlalchemy import bindparam, func, select
 
-from .models import ExportRow, MeshRow, PlanRow, PlanStatus, ResultRow, as_utc
+from .models import ExportRow, MeshRow, ObstacleRow, PlanRow, PlanStatus, ResultRow, as_utc
 
 
 def iso(dt: datetime | None) -> str | None:
@@ -19,7 +19,7 @@ def iso(dt: datetime | None) -> str | None:
 
 
 def plan_resource(plan, mesh, stats: dict | None, formats: list[str], coverage_stored: bool = False,
-                  gsd_stored: bool = False) -> dict:
+                  gsd_stored: bool = False, obstacle_meshes: int = 0) -> dict:
     """What GET /plans/<id> answers, from a plan row and its mesh row (or one joined row as both)."""
     base = f"/plans/{plan.id}"
     done = plan.status == PlanStatus.SUCCEEDED
@@ -40,6 +40,8 @@ def plan_resource(plan, mesh, stats: dict | None, formats: list[str], coverage_s
                   # linked only where stored, so a client (the viewer page) never asks for what is not there
                   "coverage": f"{base}/coverage" if done and coverage_stored else None,
                   "gsd": f"{base}/gsd" if done and gsd_stored else None,
+                  # the obstacle meshes uploaded with the plan, in upload order, in the structure's frame
+                  "obstacles": [f"{base}/obstacles/{k}.bin" for k in range(obstacle_meshes)] if done else [],
                   # a rerun keeps the earlier result until it stores its own: show exports of succeeded plans only
                   "exports": {f: f"{base}/exports/{f}" for f in sorted(formats)} if done else {}},
         # every export format: its URL, or why the plan cannot give it
@@ -76,7 +78,9 @@ RESOURCE_COLUMNS = (PlanRow.id, PlanRow.status, PlanRow.progress_stage, PlanRow.
 # the stored export formats of a plan as "csv,json,...", in the same query (one round trip per poll)
 EXPORT_FORMATS = (select(func.aggregate_strings(ExportRow.format, ",")).where(ExportRow.plan_id == PlanRow.id)
                   .scalar_subquery().label("export_formats"))
-RESOURCES = (select(*RESOURCE_COLUMNS, EXPORT_FORMATS).join(MeshRow, MeshRow.plan_id == PlanRow.id)
+OBSTACLE_MESHES = (select(func.count()).where(ObstacleRow.plan_id == PlanRow.id).scalar_subquery()
+                   .label("obstacle_meshes"))
+RESOURCES = (select(*RESOURCE_COLUMNS, EXPORT_FORMATS, OBSTACLE_MESHES).join(MeshRow, MeshRow.plan_id == PlanRow.id)
              .outerjoin(ResultRow, ResultRow.plan_id == PlanRow.id))
 # built once: polling one plan is the hot path, and building a statement costs more than running it
 ONE_RESOURCE = RESOURCES.where(PlanRow.id == bindparam("plan_id"), PlanRow.owner == bindparam("owner"))
@@ -91,7 +95,7 @@ def load_resources(conn, query, **params) -> list[dict]:
 def row_resource(r) -> dict:
     """The resource of one row of RESOURCES."""
     return plan_resource(r, r, r.stats, r.export_formats.split(",") if r.export_formats else [], bool(r.coverage_stored),
-                         bool(r.gsd_stored))
+                         bool(r.gsd_stored), r.obstacle_meshes)
 
 
 # a plan's version: what a cached resource of a finished plan is checked against. The worker writes the

@@ -51,10 +51,9 @@ async function main() {
     // the paper's mode (no camera) and older plans store no GSD (no link): no GSD colours
     plan.links.gsd ? api(plan.links.gsd) : Promise.resolve(null),
   ]);
-  // obstacle meshes in upload order: the document's obstacles of kind mesh
+  // obstacle meshes in upload order (the document's obstacles of kind mesh), as the resource links them
   const obstacles = doc.obstacles || [];
-  const meshObstacles = await Promise.all(obstacles.filter((o) => o.kind === 'mesh').map((_, k) =>
-    api(`${plan.links.self}/obstacles/${k}.bin`, 'buffer')));
+  const meshObstacles = await Promise.all((plan.links.obstacles || []).map((url) => api(url, 'buffer')));
   showStats(plan, doc, coverage);
   showSorties(doc);
   showLinks(plan);

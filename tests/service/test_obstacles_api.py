@@ -4,6 +4,7 @@ plan, planned around by a real worker, and refused at post time when broken (not
 from __future__ import annotations
 
 import json
+import struct
 
 import numpy as np
 import pytest
@@ -44,6 +45,11 @@ def test_obstacle_meshes_are_stored_and_planned_around(stack, client):
     doc = client.get(done["links"]["plan"]).raise_for_status().json()
     assert [(o["kind"], o["filename"]) for o in doc["obstacles"]] == [("mesh", "scaffold.stl"), ("mesh", "crane.stl")]
     assert done["stats"]["obstacles"] == 2
+    # the resource links each obstacle mesh, in upload order, and the links serve them (a box: 12 triangles)
+    assert done["links"]["obstacles"] == [f"/plans/{done['id']}/obstacles/{k}.bin" for k in (0, 1)]
+    for url in done["links"]["obstacles"]:
+        vertices, faces = struct.unpack("<II", client.get(url).raise_for_status().content[:8])
+        assert faces == 12 and vertices >= 8
     # the flown path keeps safe_distance from both boxes (a point-to-box distance, not the planner's)
     path = np.asarray(doc["path"], float)
     for lo, hi in (SCAFFOLD, ([-30.0, -3.0, -54.2], [-26.0, 3.0, 20.0])):
