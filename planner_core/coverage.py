@@ -47,12 +47,12 @@ def sphere_directions(n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 # how far the sight search got for a facet: the last test some candidate position of it passed
-NO_ROOM, OUT_OF_VIEW, HIDDEN, UNSAFE, IN_SIGHT = 0, 1, 2, 3, 4
+NO_ROOM, OUT_OF_VIEW, HIDDEN, UNSAFE, CUT_OFF, IN_SIGHT = 0, 1, 2, 3, 4, 5
 
 
 def sight_search(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel, view_distance: float,
                  rng: np.random.Generator, n_directions: int = SIGHT_DIRECTIONS,
-                 per_facet: int = PER_FACET) -> tuple[Viewpoints, np.ndarray]:
+                 per_facet: int = PER_FACET, reachable=None) -> tuple[Viewpoints, np.ndarray]:
     """Safe viewpoints from which each aimed facet is certainly seen, looking at its centre.
 
     Rays cast out of the facet's centre over the whole sphere (either side: real meshes are badly
@@ -65,8 +65,9 @@ def sight_search(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel, v
     Also returns, per aimed facet, how far its search got: NO_ROOM (no position on a free line of
     sight keeps safe_distance from the hit that ends it), OUT_OF_VIEW (positions with room, but from
     none are all three corners within max_range and the cone), HIDDEN (from those that have them, a
-    corner is occluded), UNSAFE (corners seen, but every such position fails the clearance test) or
-    IN_SIGHT (a candidate was found)."""
+    corner is occluded), UNSAFE (corners seen, but every such position fails the clearance test),
+    CUT_OFF (safe positions, but none that `reachable` (points -> bool, when given) joins to the route:
+    a closed hollow, a pocket) or IN_SIGHT (a candidate was found)."""
     V, F = vis.vertices, vis.faces
     tri = V[F[aimed]]
     centre = tri.mean(axis=1)
@@ -107,6 +108,10 @@ def sight_search(aimed: np.ndarray, vis: VisibilityModel, safety: SafetyModel, v
     fi, pos, aim, priority = fi[keep], pos[keep], aim[keep], priority[keep]
     ok = safety.points_ok(pos)
     fi, pos, aim, priority = fi[ok], pos[ok], aim[ok], priority[ok]
+    if reachable is not None and len(fi):
+        reached[fi] = CUT_OFF
+        ok = reachable(pos)
+        fi, pos, aim, priority = fi[ok], pos[ok], aim[ok], priority[ok]
     keep = _best_per_group(fi, per_facet, priority)
     fi, pos, aim = fi[keep], pos[keep], aim[keep]
     reached[fi] = IN_SIGHT
@@ -122,12 +127,14 @@ SURVEY_LEVELS = 2          # searches per facet, the second DENSER times the fir
 
 
 def sight_survey(unseen: np.ndarray, vis: VisibilityModel, safety: SafetyModel, view_distance: float,
-                 seed: int = 2) -> dict:
+                 seed: int = 2, reachable=None) -> dict:
     """Why the facets a plan leaves unseen are unseen: each one's sight search (SIGHT_DIRECTIONS, then
     DENSER times as many for those not found in sight), classified by how far it got. All of them are searched,
     or a random sample of SURVEY_MAX_FACETS whose counts are scaled to all. `in_sight` facets can be
-    seen from some safe position; the others are, to this search's resolution, out of reach (a
-    denser search finds a few more in sight: it is an estimate, not a bound)."""
+    seen from some safe position (that `reachable`, when given, joins to the route); the others are, to
+    this search's resolution, out of reach (a denser search finds a few more in sight: it is an
+    estimate, not a bound). `cut_off`, present when some are, counts those seen only from safe
+    positions no route reaches."""
     unseen = np.asarray(unseen, dtype=np.int64)
     rng = np.random.default_rng(seed)
     searched = unseen if len(unseen) <= SURVEY_MAX_FACETS else np.sort(rng.choice(unseen, SURVEY_MAX_FACETS, replace=False))
@@ -138,14 +145,18 @@ def sight_survey(unseen: np.ndarray, vis: VisibilityModel, safety: SafetyModel, 
         batch = max(1, SURVEY_BATCH // DENSER ** level)
         for s in range(0, len(todo), batch):
             part = todo[s:s + batch]
-            _, got = sight_search(searched[part], vis, safety, view_distance, rng, n_directions, SURVEY_TRIALS)
+            _, got = sight_search(searched[part], vis, safety, view_distance, rng, n_directions, SURVEY_TRIALS,
+                                  reachable)
             reached[part] = np.maximum(reached[part], got)
         todo = todo[reached[todo] != IN_SIGHT]
-    counts = np.bincount(reached, minlength=5) * (len(unseen) / max(1, len(searched)))
-    return {"unseen": int(len(unseen)), "searched": int(len(searched)), "no_room": int(round(counts[NO_ROOM])),
-            "out_of_view": int(round(counts[OUT_OF_VIEW])), "hidden": int(round(counts[HIDDEN])),
-            "unsafe": int(round(counts[UNSAFE])),
-            "in_sight": int(round(counts[IN_SIGHT]))}
+    counts = np.bincount(reached, minlength=IN_SIGHT + 1) * (len(unseen) / max(1, len(searched)))
+    out = {"unseen": int(len(unseen)), "searched": int(len(searched)), "no_room": int(round(counts[NO_ROOM])),
+           "out_of_view": int(round(counts[OUT_OF_VIEW])), "hidden": int(round(counts[HIDDEN])),
+           "unsafe": int(round(counts[UNSAFE])),
+           "in_sight": int(round(counts[IN_SIGHT]))}
+    if counts[CUT_OFF]:
+        out["cut_off"] = int(round(counts[CUT_OFF]))
+    return out
 
 
 def survey_message(survey: dict, params: PlanParams, coverage: float, n_inspectable: int) -> str:
@@ -174,6 +185,10 @@ def survey_message(survey: dict, params: PlanParams, coverage: float, n_inspecta
     if survey["unsafe"]:
         parts.append(f"{est}{survey['unsafe']} are seen only from positions closer than safe_distance to another "
                      "part or below the lowest flyable altitude")
+    if survey.get("cut_off"):
+        parts.append(f"{est}{survey['cut_off']} are in sight only of safe positions the detour search does not join to "
+                     "the route (a hollow or pocket whose openings, if any, are narrower than its grid passes, e.g. "
+                     "between legs under an altitude ceiling): not reached by this plan")
     if survey["in_sight"]:
         parts.append(f"{est}{survey['in_sight']} are in sight of a safe position, left because each such viewpoint "
                      "would add little")

@@ -380,6 +380,9 @@ def fly_sorties(run: PlanRun) -> Sorties:
     params, stops, safety = run.params, run.certified.stops, run.sighting.safety
     bounds = run.surface.loaded.surface.bounds
     takeoff = params.takeoff
+    # the transits' searches get a time budget of their own: the certification's, spent on a loaded
+    # machine, would otherwise fail the plan for want of a transit that exists
+    run.certified.detours.deadline = time.perf_counter() + params.detour_time_s
     if takeoff is None and stops:
         takeoff = clear_takeoff(stops[0].point, run.surface.ground_z, safety, params, bounds)
     try:
@@ -461,7 +464,11 @@ def _explain_shortfall(run: PlanRun, covered: np.ndarray, coverage_insp: float) 
     params, st, sighting, surface = run.params, run.structure, run.sighting, run.surface
     unseen = ~covered & st.inspectable
     with run.books.timed("sight_survey"):
-        survey = sight_survey(np.nonzero(unseen)[0], sighting.vis, sighting.safety, params.view_distance)
+        detours = run.certified.detours
+        # positions no route reaches do not count as in sight (the survey asks from the first stop's air)
+        reachable = detours.reachable_from(run.certified.stops[0].point) if detours.free is not None else None
+        survey = sight_survey(np.nonzero(unseen)[0], sighting.vis, sighting.safety, params.view_distance,
+                              reachable=reachable)
     message = (f"coverage of inspectable facets {coverage_insp:.4f} is below the target {params.coverage_target:g}: "
                f"{int(unseen.sum())} inspectable facets are unseen. "
                + survey_message(survey, params, coverage_insp, int(st.inspectable.sum())))

@@ -4,7 +4,8 @@ same way planner_core.stages builds them, and the same flown-path bookkeeping.
 A baseline differs from ours only in how it chooses and orders viewpoints. Everything else is
 planner_core's own code: the occupancy and exact clearance (SafetyModel: safe_distance from the
 structure, nothing below ground_z + safe_distance, ground at the mesh's lowest z), the camera
-(VisibilityModel: fov_deg cone, max_range = 1.5 x view_distance unless set), the coverage count
+(VisibilityModel: fov_deg cone, max_range = 1.5 x view_distance unless set), the airspace (the altitude
+ceiling and keep-out volumes of the parameters, planner_core.surroundings, as ours flies under), the coverage count
 (facets of the mesh as loaded, and their area) and the certified connections (segments_clear, else
 DetourPlanner.find, else the viewpoint is dropped as unreachable and counted: planner_core.route.finalize).
 """
@@ -23,6 +24,7 @@ from planner_core.params import PlanParams
 from planner_core.raycast import RayCaster
 from planner_core.route import DetourPlanner, Stop, finalize
 from planner_core.safety import SafetyModel
+from planner_core.surroundings import Surroundings
 from planner_core.visibility import VisibilityModel, visibility_model
 
 
@@ -52,7 +54,7 @@ class Models:
 
 def build_models(loaded: LoadedMesh, params: PlanParams) -> Models:
     """The models exactly as the planner's stages (planner_core.stages) build them (same voxel, ground,
-    clearance, camera, detour grid and detour time budget)."""
+    clearance, ceiling, camera, detour grid and detour time budget)."""
     surface = loaded.surface
     V, F = np.asarray(surface.vertices), np.asarray(surface.faces)
     ground_z = float(params.ground_z) if params.ground_z is not None else float(surface.bounds[0][2])
@@ -63,6 +65,9 @@ def build_models(loaded: LoadedMesh, params: PlanParams) -> Models:
     normal, centre, ground_facets = oriented_facets(V, F, occ, ground_z, params.safe_distance)
     safety = SafetyModel(V, F, occ, params.safe_distance, ground_z)
     vis = visibility_model(loaded, V, F, caster, normal, params)
+    # the same airspace as ours: no viewpoint or connection above the ceiling (a baseline that flew over
+    # a 131 m cooling tower's rim into its hollow planned for another airspace than ours)
+    Surroundings(params, ground_z).attach(safety, vis, voxel)
     detours = DetourPlanner(safety, surface.bounds, margin=params.view_distance + 2 * params.safe_distance)
     return Models(params, V, F, ground_z, voxel, caster, occ, safety, vis, detours, normal, centre,
                   ~ground_facets, np.asarray(surface.area_faces))

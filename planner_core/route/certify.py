@@ -45,7 +45,7 @@ def finalize(stops: list[Stop], safety: SafetyModel, detours: DetourPlanner) -> 
             i += 1
             continue
         failed.append(i)
-        if len(failed) >= TRAPPED_AFTER and prev.vp is not None:
+        if len(failed) >= TRAPPED_AFTER and prev.vp is not None and _stands_cut_off(prev, [stops[j] for j in failed], detours):
             # nothing after it is reachable: the stop we stand on is cut off (a pocket between legs,
             # under a tank), not the ones after it. Drop it instead and go on from before it; as the
             # first stop, the next one takes its place.
@@ -61,3 +61,13 @@ def finalize(stops: list[Stop], safety: SafetyModel, detours: DetourPlanner) -> 
     kept = {id(st) for st in out}
     dropped = [st.vp for st in stops if st.vp is not None and id(st) not in kept]
     return out, dropped, n_detours
+
+
+def _stands_cut_off(prev: Stop, failed: list[Stop], detours: DetourPlanner) -> bool:
+    """Whether the stop stood on, not the ones that failed from it, is the one cut off: not so when it
+    is in the open air and none of them is (they are in a closed hollow or a pocket, e.g. a cooling
+    tower's inside under an altitude ceiling: dropping the open-air stop instead would drop the next
+    open-air stops one after another)."""
+    if not detours.in_open_air(prev.point):
+        return True
+    return any(detours.in_open_air(s.point) for s in failed)

@@ -29,6 +29,8 @@ class DetourPlanner:
         self.free = None
         self.refined = False
         self._field = None
+        self._open_air = None
+        self._in_open_air: dict[tuple, bool] = {}
         # bounded planning time: past the budget, unreachable viewpoints are dropped, not searched
         self.deadline = None
         self.budget_exhausted = False
@@ -59,6 +61,8 @@ class DetourPlanner:
         # connected free space: a search between different components fails at once
         self.component, _ = ndimage.label(self.free, structure=np.ones((3, 3, 3), bool))
         self._field = None
+        self._open_air = None
+        self._in_open_air = {}
 
     def _cell(self, p):
         return tuple(np.clip(np.round((p - self.lo) / self.h).astype(int), 0, self.shape - 1))
@@ -114,12 +118,34 @@ class DetourPlanner:
         comp = self.component[start]
 
         def test(points: np.ndarray) -> np.ndarray:
-            out = np.zeros(len(points), bool)
-            for k, p in enumerate(points):
-                c = self._anchor(p)
-                out[k] = c is not None and self.component[c] == comp
-            return out
+            return self._components(points) == comp
         return test
+
+    def _components(self, points: np.ndarray) -> np.ndarray:
+        """The free component (label) each point joins, 0 where none: a point whose nearest cell is free
+        lies in that cell's cube, all of it clear (the cell's margin), so it joins that cell; the others
+        by a certified segment to a free cell near them (_anchor)."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        cells = np.clip(np.round((points - self.lo) / self.h).astype(int), 0, self.shape - 1)
+        out = self.component[cells[:, 0], cells[:, 1], cells[:, 2]].astype(np.int64)
+        for k in np.nonzero(~self.free[cells[:, 0], cells[:, 1], cells[:, 2]])[0]:
+            c = self._anchor(points[k])
+            out[k] = 0 if c is None else int(self.component[c])
+        return out
+
+    def in_open_air(self, p: np.ndarray) -> bool:
+        """Whether p joins the grid's largest free component (the air around the structure) by a
+        certified straight segment; False in a pocket, a closed hollow, or where no free cell is near."""
+        if self.free is None:
+            self._build()
+        if self._open_air is None:
+            sizes = np.bincount(self.component.ravel())
+            sizes[0] = 0            # label 0: blocked cells
+            self._open_air = int(np.argmax(sizes))
+        key = tuple(np.asarray(p, dtype=np.float64).tolist())
+        if key not in self._in_open_air:     # asked again of the same stops as a run of failures grows
+            self._in_open_air[key] = int(self._components(np.asarray(key))[0]) == self._open_air
+        return self._in_open_air[key]
 
     def find(self, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
         """Intermediate waypoints (k, 3) of a safe polyline a -> ... -> b, or None."""
