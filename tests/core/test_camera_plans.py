@@ -94,3 +94,33 @@ def test_paper_mode_documents_have_no_camera_members(meshes_dir):
         assert key not in doc["params"]
     for key in ("coverage_by_views", "gsd_mm", "incidence_deg", "gimbal_moved"):
         assert key not in doc["stats"]
+
+
+@pytest.mark.slow
+def test_cooling_tower_outer_wall_is_flown_under_the_ceiling(meshes_dir):
+    """The 131 m cooling tower camera-grade under the EU 120 m ceiling: its hollow is not joined to the
+    route, and the certification once dropped every outer viewpoint after the first run of unreachable
+    inner ones (each outer stop taken for the one cut off), covering 0.037 of the facets. Recounted with
+    trimesh rays: the outer wall is photographed up to the ceiling, and the stats agree."""
+    name = "fg_coolingtower.stl"
+    doc = planner_core.plan(meshes_dir / name, CAMERA_GRADE).to_json()
+    mesh = _mesh(name, 1.0)
+    check_plan_document(doc, mesh)
+    stats, p = doc["stats"], doc["params"]
+    pos = np.array([v["position"] for v in doc["viewpoints"]], float)
+    views = recount_views(mesh, pos, [v["direction"] for v in doc["viewpoints"]], PRESETS["mavic3e_wide"].model_dump(),
+                          p["max_range"], 5.0, 60.0, cap=3)
+    for k in ("1", "2", "3"):
+        assert abs((views >= int(k)).mean() - stats["coverage_by_views"][k]) <= 0.01, k
+    assert (views >= 1).mean() >= 0.25
+    centroid_z = np.asarray(mesh.triangles_center)[:, 2]
+    for lo in range(50, 120, 10):       # the outer wall, band by band up to the ceiling
+        assert (views[(centroid_z >= lo) & (centroid_z < lo + 10)] >= 3).sum() >= 10, lo
+    takeoff_z = float(np.asarray(doc["takeoff"], float)[2])
+    assert pos[:, 2].max() - takeoff_z <= 120.0 + 1e-6
+    # the facets left are said: in sight only from where the route does not reach, and lost to the ceiling
+    assert stats["sight_survey"].get("cut_off", 0) > 0
+    assert any("the detour search does not join to the route" in w for w in stats["warnings"])
+    assert any(w.startswith("altitude ceiling 120 m") for w in stats["warnings"])
+    why = clearance_violation(FclClearance(mesh), np.asarray(doc["path"], float), p["safe_distance"], p["ground_z"])
+    assert why is None, why
