@@ -22,7 +22,8 @@ from .load import LoadedMesh, load_mesh
 from .occupancy import build_occupancy, check_voxel_grid, longest_edges, oriented_facets
 from .params import PlanParams
 from .raycast import RayCaster
-from .route import ROUTE_ORDERS, DetourPlanner, OrderedStops, RouteBuilder, Stop, cheapest_insertion, finalize
+from .route import ROUTE_ORDERS, DetourPlanner, OrderedStops, RouteBuilder, Stop, finalize
+from .route.stops import insertion_index
 from .safety import SafetyModel
 from .skeleton import extract_skeleton
 from .obstacles import load_obstacles
@@ -309,8 +310,13 @@ def spiral_route(run: PlanRun) -> SpiralRoute:
 
 def _insert_gap_viewpoints(stops: list[Stop], pool: ViewpointPool, vps: Viewpoints, seen: list[np.ndarray]) -> None:
     """Add gap-filling viewpoints to the pool and each to the route where it lengthens it least."""
+    # the points kept as an array beside the list: a route of many thousand stops is not converted per insertion
+    pts = np.array([s.point for s in stops], dtype=np.float64).reshape(-1, 3)
     for idx in pool.add(vps, seen):
-        stops.insert(cheapest_insertion(stops, pool.vps.position[idx]), Stop(int(idx), pool.vps.position[idx]))
+        p = pool.vps.position[idx]
+        at = insertion_index(pts, p) if len(pts) >= 2 else len(pts)
+        stops.insert(at, Stop(int(idx), p))
+        pts = np.insert(pts, at, p, axis=0)
 
 
 def reach_coverage(run: PlanRun) -> OrderedStops:

@@ -34,6 +34,20 @@ class _SeenTwice:
         self.counts[self.seen_of(vp)] -= 1
 
 
+def _heap_smallest(heap: list, k: int) -> list:
+    """heapq.nsmallest(k, heap) of a list that is a heap, in O(k log k) (a walk down from the root)
+    instead of a pass over the whole heap: the pruning asks it once per bypass batch, of a heap as long
+    as the route."""
+    out, frontier = [], [(heap[0], 0)] if heap else []
+    while frontier and len(out) < k:
+        item, i = heapq.heappop(frontier)
+        out.append(item)
+        for c in (2 * i + 1, 2 * i + 2):
+            if c < len(heap):
+                heapq.heappush(frontier, (heap[c], c))
+    return out
+
+
 def _bypasses_about(k: int, prev: np.ndarray, nxt: np.ndarray, depth: int) -> list[tuple[int, int]]:
     """The bypass of stop k, (prev, next), and those of the stops about it as up to `depth` of them go:
     (i-th stop back, m-th stop ahead) for i + m <= depth + 1 (-1 past the ends)."""
@@ -88,7 +102,7 @@ def prune_route(stops: list[Stop], seen_of: Callable[[int], np.ndarray], n_facet
         if (a, b) not in clear:
             # the pairs asked for later are mostly those of the stops next in line and their neighbours
             # once they go; the ones whose neighbours change otherwise are never used
-            ahead = [j] + [k for _, ver, k in heapq.nsmallest(BYPASS_BATCH, heap) if not removed[k] and ver == version[k]]
+            ahead = [j] + [k for _, ver, k in _heap_smallest(heap, BYPASS_BATCH) if not removed[k] and ver == version[k]]
             todo = [e for k in ahead for e in _bypasses_about(k, prev, nxt, BYPASS_DEPTH)]
             todo = [e for e in dict.fromkeys(todo) if e[0] >= 0 and e[1] >= 0 and e not in clear]
             ok = safety.segments_clear(pts[[e[0] for e in todo]], pts[[e[1] for e in todo]])

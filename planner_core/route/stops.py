@@ -19,12 +19,17 @@ def cheapest_insertion(stops: list[Stop], point: np.ndarray) -> int:
     """Index at which inserting `point` lengthens the path least."""
     if len(stops) < 2:
         return len(stops)
-    pts = np.array([s.point for s in stops])
+    return insertion_index(np.array([s.point for s in stops]), point)
+
+
+def insertion_index(pts: np.ndarray, point: np.ndarray) -> int:
+    """cheapest_insertion on the stops' points (n, 3), n >= 2: for callers that insert many points and
+    keep the array, not a list of stops to convert each time."""
     a, b = pts[:-1], pts[1:]
     extra = np.linalg.norm(a - point, axis=1) + np.linalg.norm(b - point, axis=1) - np.linalg.norm(b - a, axis=1)
     j = int(np.argmin(extra))
     # appending at either end may be cheaper than any interior edge
     end_costs = [np.linalg.norm(pts[0] - point), np.linalg.norm(pts[-1] - point)]
     if min(end_costs) < extra[j]:
-        return 0 if end_costs[0] <= end_costs[1] else len(stops)
+        return 0 if end_costs[0] <= end_costs[1] else len(pts)
     return j + 1

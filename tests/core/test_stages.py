@@ -483,3 +483,49 @@ def test_back_facing_vertices_are_spared_rays_without_changing_what_is_seen():
     for x, y in zip(culled.visible_facets(pos, look), plain.visible_facets(pos, look)):
         assert np.array_equal(x, y)
     assert culled.rays_cast < 0.75 * plain.rays_cast
+
+
+def test_certification_keeps_open_air_stops_past_a_run_of_cut_off_ones():
+    """Stops around a box with a closed cavity, every other stretch of three inside the cavity (a cooling
+    tower's hollow under a ceiling): the inner ones are dropped, every outer one is flown (they once went
+    too, each taken for the stop cut off). Checked by geometry and by fcl, not the planner."""
+    from planner_core.route import DetourPlanner, Stop, finalize
+
+    outer = trimesh.creation.box(extents=[20.0, 20.0, 20.0])
+    cavity = trimesh.creation.box(extents=[12.0, 12.0, 12.0])
+    cavity.invert()
+    mesh = trimesh.util.concatenate([outer, cavity])
+    mesh.apply_translation([0.0, 0.0, 10.0])
+    V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    caster = RayCaster(V, F)
+    occ = build_occupancy(V, F, auto_voxel_size(mesh.extents), caster)
+    safety = SafetyModel(V, F, occ, 1.0, 0.0)
+    stops, inside = [], []
+    for k in range(12):
+        a = 2 * np.pi * k / 12
+        stops.append(Stop(len(stops), np.array([16 * np.cos(a), 16 * np.sin(a), 10.0])))
+        inside.append(False)
+        for m in range(3):
+            stops.append(Stop(len(stops), np.array([3.0 * np.cos(a + m), 3.0 * np.sin(a + m), 8.0 + 2 * m])))
+            inside.append(True)
+    detours = DetourPlanner(safety, mesh.bounds, margin=8.0)
+    kept, dropped, _ = finalize(stops, safety, detours)
+    flown = {s.vp for s in kept if s.vp is not None}
+    assert flown == {i for i, ins in enumerate(inside) if not ins}
+    assert set(dropped) == {i for i, ins in enumerate(inside) if ins}
+    path = np.array([s.point for s in kept])
+    assert np.all(np.abs(path[:, :2]).max(axis=1) > 10.0)        # nothing flown inside the box
+    assert clearance_violation(FclClearance(mesh), path, 1.0, 0.0) is None
+
+
+def test_pruning_heap_walk_gives_what_heapq_nsmallest_gives():
+    import heapq
+
+    from planner_core.route.prune import _heap_smallest
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        heap = [(float(rng.choice([rng.random(), 0.5])), int(rng.integers(0, 3)), int(j)) for j in range(rng.integers(0, 300))]
+        heapq.heapify(heap)
+        k = int(rng.integers(0, 40))
+        assert _heap_smallest(heap, k) == heapq.nsmallest(k, heap)
