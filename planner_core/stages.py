@@ -369,7 +369,8 @@ def certify(run: PlanRun) -> Certified:
         books.warnings.append(f"detour search stopped at its time budget ({params.detour_time_s:g} s): "
                               "viewpoints it could not reach in time were dropped")
     if dropped:
-        books.warnings.append(f"{len(dropped)} viewpoints could not be reached safely and were dropped")
+        books.warnings.append(f"{len(dropped)} viewpoints could not be reached safely and were dropped"
+                              + _lost_with(dropped, stops, sighting, st.inspectable))
     moved, lost = books.counters.get("gimbal_moved", 0), books.counters.get("gimbal_dropped", 0)
     if moved or lost:
         books.warnings.append(f"{moved + lost} spiral viewpoints needed a gimbal pitch outside "
@@ -379,6 +380,20 @@ def certify(run: PlanRun) -> Certified:
     books.count("unreachable_dropped", len(dropped))
     books.count("branch_retries", run.spiral.branch_retries)
     return Certified(stops, dropped, detours)
+
+
+def _lost_with(dropped: list[int], stops: list[Stop], sighting: Sighting, inspectable: np.ndarray) -> str:
+    """The inspectable facets that only the dropped viewpoints would have covered, in words (a plan whose
+    coverage collapses because its viewpoints cannot be reached says so)."""
+    covered = covered_facets(sighting.coverage_of([s.vp for s in stops if s.vp is not None]))
+    would = np.zeros(len(covered), bool)
+    for vp in dropped:
+        would[sighting.pool.seen[vp]] = True
+    lost = int((would & ~covered & inspectable).sum())
+    if not lost:
+        return ""
+    return (f": {lost} inspectable facets ({lost / max(1, int(inspectable.sum())):.1%}) that they saw are not covered "
+            "by the viewpoints flown")
 
 
 def fly_sorties(run: PlanRun) -> Sorties:

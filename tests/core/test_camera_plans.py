@@ -122,5 +122,9 @@ def test_cooling_tower_outer_wall_is_flown_under_the_ceiling(meshes_dir):
     assert stats["sight_survey"].get("cut_off", 0) > 0
     assert any("the detour search does not join to the route" in w for w in stats["warnings"])
     assert any(w.startswith("altitude ceiling 120 m") for w in stats["warnings"])
+    dropped = next(w for w in stats["warnings"] if "could not be reached safely" in w)
+    assert dropped.startswith(f"{stats['unreachable_dropped']} viewpoints") and "inspectable facets (" in dropped
+    lost = int(dropped.split(": ")[1].split(" inspectable")[0])
+    assert 0 < lost <= int((views < 3).sum())      # the facets the dropped would have seen are still short
     why = clearance_violation(FclClearance(mesh), np.asarray(doc["path"], float), p["safe_distance"], p["ground_z"])
     assert why is None, why
