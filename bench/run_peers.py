@@ -35,7 +35,8 @@ CAMERA_CASE_TIMEOUT_S = 900
 # minute or two; the others are named in peers.md with the reason (CAMERA_NOT_RUN)
 CAMERA_MESHES = ("eth_bigben.stl", "eth_hoa_hakanaia.stl", "cgal_cactus.stl", "npm_bunny.stl", "fg_water_tower.stl",
                  "bscout_elevated_tank.stl", "osrf_water_tower.stl")
-CAMERA_NOT_RUN = {"aco_model1.stl": "a camera-grade plan of it took about 14 minutes (a building, not a tower or statue)"}
+CAMERA_NOT_RUN = {"aco_model1.stl": "a camera-grade plan of it takes minutes: its spiral makes some 15k stops for pruning and "
+                                     "untangling (bench/results/camera_meshes.md; a building, not a tower or statue)"}
 
 
 def _option(argv: list[str], name: str) -> tuple[list[str], str | None]:
