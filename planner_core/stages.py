@@ -22,7 +22,8 @@ from .load import LoadedMesh, load_mesh
 from .occupancy import build_occupancy, check_voxel_grid, longest_edges, oriented_facets
 from .params import PlanParams
 from .raycast import RayCaster
-from .route import ROUTE_ORDERS, DetourPlanner, OrderedStops, RouteBuilder, Stop, cheapest_insertion, finalize
+from .route import ROUTE_ORDERS, DetourPlanner, OrderedStops, RouteBuilder, Stop, finalize
+from .route.stops import insertion_index
 from .safety import SafetyModel
 from .skeleton import extract_skeleton
 from .obstacles import load_obstacles
@@ -309,8 +310,13 @@ def spiral_route(run: PlanRun) -> SpiralRoute:
 
 def _insert_gap_viewpoints(stops: list[Stop], pool: ViewpointPool, vps: Viewpoints, seen: list[np.ndarray]) -> None:
     """Add gap-filling viewpoints to the pool and each to the route where it lengthens it least."""
+    # the points kept as an array beside the list: a route of many thousand stops is not converted per insertion
+    pts = np.array([s.point for s in stops], dtype=np.float64).reshape(-1, 3)
     for idx in pool.add(vps, seen):
-        stops.insert(cheapest_insertion(stops, pool.vps.position[idx]), Stop(int(idx), pool.vps.position[idx]))
+        p = pool.vps.position[idx]
+        at = insertion_index(pts, p) if len(pts) >= 2 else len(pts)
+        stops.insert(at, Stop(int(idx), p))
+        pts = np.insert(pts, at, p, axis=0)
 
 
 def reach_coverage(run: PlanRun) -> OrderedStops:
@@ -363,7 +369,8 @@ def certify(run: PlanRun) -> Certified:
         books.warnings.append(f"detour search stopped at its time budget ({params.detour_time_s:g} s): "
                               "viewpoints it could not reach in time were dropped")
     if dropped:
-        books.warnings.append(f"{len(dropped)} viewpoints could not be reached safely and were dropped")
+        books.warnings.append(f"{len(dropped)} viewpoints could not be reached safely and were dropped"
+                              + _lost_with(dropped, stops, sighting, st.inspectable))
     moved, lost = books.counters.get("gimbal_moved", 0), books.counters.get("gimbal_dropped", 0)
     if moved or lost:
         books.warnings.append(f"{moved + lost} spiral viewpoints needed a gimbal pitch outside "
@@ -375,11 +382,28 @@ def certify(run: PlanRun) -> Certified:
     return Certified(stops, dropped, detours)
 
 
+def _lost_with(dropped: list[int], stops: list[Stop], sighting: Sighting, inspectable: np.ndarray) -> str:
+    """The inspectable facets that only the dropped viewpoints would have covered, in words (a plan whose
+    coverage collapses because its viewpoints cannot be reached says so)."""
+    covered = covered_facets(sighting.coverage_of([s.vp for s in stops if s.vp is not None]))
+    would = np.zeros(len(covered), bool)
+    for vp in dropped:
+        would[sighting.pool.seen[vp]] = True
+    lost = int((would & ~covered & inspectable).sum())
+    if not lost:
+        return ""
+    return (f": {lost} inspectable facets ({lost / max(1, int(inspectable.sum())):.1%}) that they saw are not covered "
+            "by the viewpoints flown")
+
+
 def fly_sorties(run: PlanRun) -> Sorties:
     """Missions that fit the aircraft, each from and back to the take-off point."""
     params, stops, safety = run.params, run.certified.stops, run.sighting.safety
     bounds = run.surface.loaded.surface.bounds
     takeoff = params.takeoff
+    # the transits' searches get a time budget of their own: the certification's, spent on a loaded
+    # machine, would otherwise fail the plan for want of a transit that exists
+    run.certified.detours.deadline = time.perf_counter() + params.detour_time_s
     if takeoff is None and stops:
         takeoff = clear_takeoff(stops[0].point, run.surface.ground_z, safety, params, bounds)
     try:
@@ -461,7 +485,11 @@ def _explain_shortfall(run: PlanRun, covered: np.ndarray, coverage_insp: float) 
     params, st, sighting, surface = run.params, run.structure, run.sighting, run.surface
     unseen = ~covered & st.inspectable
     with run.books.timed("sight_survey"):
-        survey = sight_survey(np.nonzero(unseen)[0], sighting.vis, sighting.safety, params.view_distance)
+        detours = run.certified.detours
+        # positions no route reaches do not count as in sight (the survey asks from the first stop's air)
+        reachable = detours.reachable_from(run.certified.stops[0].point) if detours.free is not None else None
+        survey = sight_survey(np.nonzero(unseen)[0], sighting.vis, sighting.safety, params.view_distance,
+                              reachable=reachable)
     message = (f"coverage of inspectable facets {coverage_insp:.4f} is below the target {params.coverage_target:g}: "
                f"{int(unseen.sum())} inspectable facets are unseen. "
                + survey_message(survey, params, coverage_insp, int(st.inspectable.sum())))
