@@ -471,9 +471,17 @@ class ViewTally:
 
     @staticmethod
     def of(positions: np.ndarray, seen: list[np.ndarray], centroids: np.ndarray, need: int) -> "ViewTally":
+        """The tally of the photos added in the order given (their greedy pass, vectorised over the
+        facets: the same views as adding them one by one)."""
         tally = ViewTally(centroids, need)
-        for p, s in zip(np.atleast_2d(positions), seen):
-            tally.add(p, s)
+        facets, lines = lines_of_sight(np.asarray(positions, dtype=np.float64).reshape(-1, 3), seen, tally.centroids)
+        if len(facets) == 0 or tally.need <= 0:
+            return tally
+        order = np.argsort(facets, kind="stable")
+        f_sorted, u_sorted = facets[order], lines[order]
+        start = np.searchsorted(f_sorted, np.arange(len(tally.centroids)))
+        tally.count, taken = _greedy_views(f_sorted, u_sorted, start, len(tally.centroids), tally.need, tally.cos_sep)
+        tally.lines = np.where(taken[..., None] >= 0, u_sorted[np.maximum(taken, 0)], 0.0)
         return tally
 
 

@@ -24,6 +24,7 @@ from .params import PlanParams
 from .raycast import RayCaster
 from .route import ROUTE_ORDERS, DetourPlanner, OrderedStops, RouteBuilder, Stop, cheapest_insertion, finalize
 from .safety import SafetyModel
+from .selection import select_photos
 from .skeleton import extract_skeleton
 from .obstacles import load_obstacles
 from .sorties import Sortie, clear_takeoff, make_connect, sorties_json, sorties_stats, split_sorties
@@ -31,6 +32,10 @@ from .surroundings import Surroundings
 from .types import Occupancy, Plan, PlanStats, Route, Skeleton, ViewpointPool, Viewpoints
 from .viewpoints import spiral_viewpoints
 from .visibility import VisibilityModel, visibility_model
+
+
+# camera-grade: the share of the inspectable facets past coverage_target that the photo preselection aims at
+SELECTION_MARGIN = 0.005
 
 
 @dataclass
@@ -313,12 +318,35 @@ def _insert_gap_viewpoints(stops: list[Stop], pool: ViewpointPool, vps: Viewpoin
         stops.insert(cheapest_insertion(stops, pool.vps.position[idx]), Stop(int(idx), pool.vps.position[idx]))
 
 
+def _preselect(stops: list[Stop], sighting: Sighting, inspectable: np.ndarray, goal: float,
+               books: Books) -> tuple[list[Stop], cam.ViewTally]:
+    """Camera-grade: the route's photos a set multi-cover takes (selection.select_photos) until `goal`
+    of the inspectable facets have min_views, in route order, and the views they give; the other photos
+    and the bare waypoints between them leave the route (counted as `preselection_dropped`)."""
+    pool = sighting.pool
+    photos = list(dict.fromkeys(s.vp for s in stops if s.vp is not None))
+    chosen, tally = select_photos(pool.vps.position[photos], [pool.seen[i] for i in photos], sighting.vis.centroids,
+                                  sighting.min_views, inspectable, goal)
+    keep = {photos[i] for i in chosen}
+    dropped = [vp for vp in photos if vp not in keep]
+    pool.alive[dropped] = False
+    books.count("preselection_dropped", len(dropped))
+    return [s for s in stops if s.vp in keep], tally
+
+
 def reach_coverage(run: PlanRun) -> OrderedStops:
-    """Gap filling up to the target, then the stop order of `route_order` with its pruning."""
+    """Camera-grade, first the photos a set multi-cover needs; gap filling up to the target, then the
+    stop order of `route_order` with its pruning."""
     params, st, sighting = run.params, run.structure, run.sighting
     pool, n_facets = sighting.pool, run.surface.n_facets
     stops = run.spiral.stops
-    covered = sighting.coverage_of(np.nonzero(pool.alive)[0])
+    if sighting.min_views is None:
+        covered = sighting.coverage_of(np.nonzero(pool.alive)[0])
+    else:
+        # the photos a set multi-cover needs, a little past the target (certification may drop some);
+        # gap filling goes on from their views
+        stops, covered = _preselect(stops, sighting, st.inspectable,
+                                    min(1.0, params.coverage_target + SELECTION_MARGIN), run.books)
     deadline = time.perf_counter() + params.gap_fill_time_s
     gap_vps, gap_seen, _ = fill_gaps(covered, st.inspectable, params.coverage_target, sighting.vis,
                                      sighting.safety, params.view_distance, deadline)
@@ -326,7 +354,8 @@ def reach_coverage(run: PlanRun) -> OrderedStops:
     if st.inspectable_share(covered_facets(covered)) < params.coverage_target and time.perf_counter() >= deadline:
         run.books.warnings.append(f"gap filling stopped at its time budget ({params.gap_fill_time_s:g} s)")
     ordered = ROUTE_ORDERS[params.route_order].improve(stops, lambda i: pool.seen[i], n_facets, sighting.safety,
-                                                       views=sighting.views_book())
+                                                       views=sighting.views_book(),
+                                                       fresh_order=sighting.min_views is not None)
     run.books.count("untangle_moves", ordered.untangle_moves)
     run.books.count("pruned_any_bypass", int(ordered.any_bypass))
     run.books.count("gap_fill_viewpoints", len(gap_vps))

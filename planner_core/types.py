@@ -174,6 +174,7 @@ class PlanStats:
     incidence_deg: dict[str, float] | None = None  # {median, p95} of their least incidence angle, degrees
     gimbal_moved: int | None = None     # spiral viewpoints moved to a pitch within the gimbal's range
     gimbal_dropped: int | None = None   # spiral viewpoints dropped for want of a safe pitch within it
+    preselection_dropped: int | None = None   # route photos the set multi-cover left out before pruning
 
     def to_json(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)
@@ -181,7 +182,7 @@ class PlanStats:
 
 
 CAMERA_STATS = ("coverage_by_views", "coverage_inspectable_by_views", "gsd_mm", "incidence_deg", "gimbal_moved",
-                "gimbal_dropped")
+                "gimbal_dropped", "preselection_dropped")
 
 
 @dataclass

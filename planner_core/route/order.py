@@ -18,7 +18,7 @@ import numpy as np
 from ..safety import SafetyModel
 from .length import estimated_length
 from .prune import prune_route
-from .stops import Stop
+from .stops import Stop, insertion_order
 from .local_search import untangle
 
 
@@ -39,14 +39,26 @@ class StopOrder(ABC):
     # it whatever the bypass
     bypass_rules: tuple[bool, ...] = (False, True)
 
+    # whether a cheapest-insertion order of the pruned stops is tried beside the given one
+    reorders_fresh = True
+
     def improve(self, stops: list[Stop], seen_of: Callable[[int], np.ndarray], n_facets: int,
-                safety: SafetyModel, views=None) -> OrderedStops:
-        """`views`: prune_route's book of views (None: the paper's, every facet seen once)."""
+                safety: SafetyModel, views=None, fresh_order: bool = False) -> OrderedStops:
+        """`views`: prune_route's book of views (None: the paper's, every facet seen once);
+        `fresh_order`: also reorder the pruned stops from a cheapest-insertion order (where a photo
+        selection has thinned the spirals), when the strategy allows it."""
         tried = []
+        done: dict[tuple, tuple] = {}    # the bypass rules often prune alike: each order is reordered once
         for any_bypass in self.bypass_rules:
             kept, n_pruned = prune_route(stops, seen_of, n_facets, safety, any_bypass=any_bypass, views=views)
-            kept, moves = self.reorder(kept, safety)
-            tried.append((estimated_length(kept, safety), any_bypass, kept, n_pruned, moves))
+            starts = [kept] + ([insertion_order(kept)] if fresh_order and self.reorders_fresh else [])
+            for start in starts:
+                key = tuple(id(s) for s in start)
+                if key not in done:
+                    ordered, moves = self.reorder(start, safety)
+                    done[key] = (estimated_length(ordered, safety), ordered, moves)
+                length, ordered, moves = done[key]
+                tried.append((length, any_bypass, ordered, n_pruned, moves))
         _, any_bypass, kept, n_pruned, moves = min(tried, key=lambda t: (t[0], t[1]))
         return OrderedStops(kept, n_pruned, moves, any_bypass)
 
@@ -67,6 +79,7 @@ class SpiralOrder(StopOrder):
     uncertified one would be flown as a detour off the spiral."""
 
     bypass_rules = (False,)
+    reorders_fresh = False
 
     def reorder(self, stops: list[Stop], safety: SafetyModel) -> tuple[list[Stop], int]:
         return stops, 0

@@ -28,3 +28,12 @@ def cheapest_insertion(stops: list[Stop], point: np.ndarray) -> int:
     if min(end_costs) < extra[j]:
         return 0 if end_costs[0] <= end_costs[1] else len(stops)
     return j + 1
+
+
+def insertion_order(stops: list[Stop]) -> list[Stop]:
+    """The stops reordered by cheapest insertion, taken in their given order (the path's ends may
+    change): where most of a spiral's stops are gone, its order zigzags between what is left."""
+    out: list[Stop] = []
+    for s in stops:
+        out.insert(cheapest_insertion(out, s.point), s)
+    return out

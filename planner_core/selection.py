@@ -1,0 +1,84 @@
+"""Camera-grade photo preselection: a greedy set multi-cover of the route's candidate photos.
+
+The spiral's overlaps and the gap filling give many more photos than min_views per facet needs.
+Pruning them one by one (route.prune_route with camera.KeptViews) keeps whatever its removal order
+leaves; choosing them instead as a set multi-cover (each pick the photo adding most separate views
+toward min_views, camera.MIN_SEPARATION_DEG apart, a tie to the earlier stop of the route) keeps far
+fewer, and pruning and certification then run on those. The pick is by (photo, facet) pair: a pair
+is useful while its facet lacks views and its line of sight is apart from the facet's views so far,
+and a photo's gain is its useful pairs, updated only where a pick changed a facet's views.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .camera import MIN_SEPARATION_DEG, ViewTally, lines_of_sight
+
+
+class _Pairs:
+    """The (photo, facet) pairs of the candidates, sorted by facet, with the views taken so far."""
+
+    def __init__(self, positions: np.ndarray, seen: list[np.ndarray], centroids: np.ndarray, need: int):
+        seen = [np.asarray(s, dtype=np.int64) for s in seen]
+        facets, lines = lines_of_sight(np.asarray(positions, dtype=np.float64).reshape(-1, 3), seen, centroids)
+        photo = np.repeat(np.arange(len(seen)), [len(s) for s in seen])
+        order = np.argsort(facets, kind="stable")
+        self.facet, self.photo, self.line = facets[order], photo[order], lines[order]
+        n = len(centroids)
+        self.start = np.searchsorted(self.facet, np.arange(n))
+        self.end = np.searchsorted(self.facet, np.arange(n), side="right")
+        by_photo = np.argsort(self.photo, kind="stable")
+        cut = np.searchsorted(self.photo[by_photo], np.arange(len(seen) + 1))
+        self.pairs_of = [by_photo[cut[i]:cut[i + 1]] for i in range(len(seen))]
+        self.need = int(need)
+        self.cos_sep = math.cos(math.radians(MIN_SEPARATION_DEG))
+        self.count = np.zeros(n, np.int64)
+        self.views = np.zeros((n, self.need, 3))   # a zero line is apart from every line
+        self.useful = np.ones(len(self.facet), bool)
+        self.gain = np.bincount(self.photo, minlength=len(seen)).astype(np.int64)
+
+    def tally(self, centroids: np.ndarray) -> ViewTally:
+        """The views taken, as a camera.ViewTally (for gap filling to go on from)."""
+        out = ViewTally(centroids, self.need)
+        out.lines, out.count = self.views.copy(), self.count.copy()
+        return out
+
+    def take(self, p: int) -> None:
+        """Photo p's useful pairs become views of their facets; the gains of the pairs of those facets
+        are brought up to date."""
+        mine = self.pairs_of[p]
+        added = mine[self.useful[mine]]
+        f = self.facet[added]
+        self.views[f, self.count[f]] = self.line[added]
+        self.count[f] += 1
+        lengths = self.end[f] - self.start[f]
+        pairs = np.repeat(self.start[f] - np.cumsum(lengths) + lengths, lengths) + np.arange(int(lengths.sum()))
+        pairs = pairs[self.useful[pairs]]
+        g = self.facet[pairs]
+        dots = np.einsum("kcj,kj->kc", self.views[g], self.line[pairs])
+        still = (self.count[g] < self.need) & ~np.any(dots > self.cos_sep, axis=1)
+        lost = pairs[~still]
+        self.useful[lost] = False
+        self.gain -= np.bincount(self.photo[lost], minlength=len(self.gain))
+        self.gain[p] = -1
+
+
+def select_photos(positions: np.ndarray, seen: list[np.ndarray], centroids: np.ndarray, need: int,
+                  eligible: np.ndarray, goal: float = 1.0, min_gain: int = 1) -> tuple[list[int], ViewTally]:
+    """The photos (indices into `positions`, in the order given) a greedy set multi-cover takes: each
+    pick the photo adding most views toward `need` (ties to the earlier one), until `goal` of the
+    `eligible` facets have `need` views or no photo adds `min_gain` views; and the views they give
+    (a ViewTally: the greedy count, as ViewTally.of those photos in the order picked)."""
+    pairs = _Pairs(positions, seen, centroids, need)
+    goal_count = goal * int(eligible.sum())
+    chosen: list[int] = []
+    while len(chosen) < len(positions):
+        p = int(np.argmax(pairs.gain))
+        if pairs.gain[p] < min_gain or int((pairs.count[eligible] >= need).sum()) >= goal_count:
+            break
+        pairs.take(p)
+        chosen.append(p)
+    return sorted(chosen), pairs.tally(centroids)
