@@ -132,15 +132,19 @@ def camera_grade(names: list[str]) -> int:
     doc = json.loads(path.read_text()) if path.exists() else {"meta": {}, "meshes": []}
     # rows of meshes not run now are kept (a subset run adds to the case rather than replacing it)
     fresh = {r["mesh"] for r in rows}
-    rows = [r for r in doc.get("camera_grade", {}).get("meshes", []) if r["mesh"] not in fresh] + rows
+    now = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    previous = doc.get("camera_grade", {})
+    # each row says which run it is from (rows kept from a run before per-row dates take its date)
+    kept = [{**r, "run": r.get("run", previous.get("meta", {}).get("date", "?"))}
+            for r in previous.get("meshes", []) if r["mesh"] not in fresh]
+    rows = kept + [{**r, "run": now} for r in rows]
     camera = resolve_camera(CAMERA_GRADE["camera"])
     doc["camera_grade"] = {
         "camera": {"preset": CAMERA_GRADE["camera"], **camera.model_dump()},
         "gsd_mm": CAMERA_GRADE["gsd_mm"], "max_incidence_deg": CAMERA_GRADE["max_incidence_deg"],
         "min_views": CAMERA_GRADE["min_views"],
         "meta": {"command": "python -m bench.run_peers --camera-grade [--meshes A,B]",
-                 "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-                 "wall_s": round(time.perf_counter() - started, 1)},
+                 "date": now, "wall_s": round(time.perf_counter() - started, 1)},
         "not_run": {k: CAMERA_NOT_RUN.get(k, "not in the default camera-grade set (CAMERA_MESHES); pass it with --meshes")
                     for k in KIND if k not in {r["mesh"] for r in rows}},
         "meshes": rows}
@@ -268,7 +272,9 @@ def camera_markdown(cg: dict) -> list[str]:
            "| mesh | triangles | method | 1 photo | 3 photos | viewpoints | path m | time s | min clear m | "
            "path ours/two-stage | 3-photo vs two-stage |",
            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    runs: dict[str, list[str]] = {}
     for r in cg["meshes"]:
+        runs.setdefault(r.get("run", meta.get("date", "?")), []).append(r["mesh"])
         if "error" in r:
             out.append(f"| {r['mesh']} | | failed: {r['error']} |")
             continue
@@ -285,6 +291,9 @@ def camera_markdown(cg: dict) -> list[str]:
             out.append(f"| {r['mesh']} | {r['triangles']} | {m} | {s['coverage_1view']:.3f} | {s['coverage_3view']:.3f} | "
                        f"{s['viewpoints']} | {s['path_length']:.1f} | {s['time_s']:.1f} | {s['min_clearance']:.2f} | "
                        + " | ".join(cmp) + " |")
+    if len(runs) > 1:
+        out += ["", "Rows by run (a subset run keeps the other meshes' rows; the command line above is the last run's):", ""]
+        out += [f"- run of {date}: {', '.join(names)}" for date, names in sorted(runs.items())]
     if cg.get("not_run"):
         out += ["", "Not run in the camera-grade case:", ""]
         out += [f"- {k}: {v}" for k, v in cg["not_run"].items()]
