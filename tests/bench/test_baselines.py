@@ -229,6 +229,12 @@ def test_camera_grade_section_of_the_markdown():
     row = next(line for line in md.splitlines() if line.startswith("| m.stl | 12 | spiral"))
     assert "| 0.900 | 0.800 | 10 | 110.0 |" in row and "| 1.10 | +5.0 pt |" in row
     assert "- aco_model1.stl: too slow" in md
+    assert "Rows by run" not in md          # one run: the command line's date is every row's
+    # a subset run keeps the other meshes' rows: the markdown says which rows are from which run
+    doc["camera_grade"]["meshes"] = [dict(doc["camera_grade"]["meshes"][0], run="run A"),
+                                     dict(doc["camera_grade"]["meshes"][0], mesh="n.stl", run="run B")]
+    md = run_peers.markdown(doc)
+    assert "- run of run A: m.stl" in md and "- run of run B: n.stl" in md
 
 
 PRESETS_DUMP = {"sensor_width_mm": 17.3, "sensor_height_mm": 13.0, "focal_length_mm": 12.29, "image_width_px": 5280,
