@@ -58,8 +58,9 @@ class _Pairs:
         pairs = np.repeat(self.start[f] - np.cumsum(lengths) + lengths, lengths) + np.arange(int(lengths.sum()))
         pairs = pairs[self.useful[pairs]]
         g = self.facet[pairs]
-        dots = np.einsum("kcj,kj->kc", self.views[g], self.line[pairs])
-        still = (self.count[g] < self.need) & ~np.any(dots > self.cos_sep, axis=1)
+        # a useful pair was apart from its facet's views before: only the view just added can change that
+        dots = np.einsum("kj,kj->k", self.views[g, self.count[g] - 1], self.line[pairs])
+        still = (self.count[g] < self.need) & (dots <= self.cos_sep)
         lost = pairs[~still]
         self.useful[lost] = False
         self.gain -= np.bincount(self.photo[lost], minlength=len(self.gain))
