@@ -1,5 +1,6 @@
 """The camera-grade photo preselection (selection.select_photos) against a brute-force greedy set
-multi-cover written with python loops, and camera.ViewTally.of against adding the photos one by one."""
+multi-cover written with python loops, camera.ViewTally.of against adding the photos one by one, and the
+cheapest-insertion start order the kept photos are also untangled from."""
 
 from __future__ import annotations
 
@@ -90,3 +91,14 @@ def test_tally_of_is_adding_one_by_one():
                 one_by_one.add(p, s)
             assert np.array_equal(at_once.count, one_by_one.count)
             assert np.allclose(at_once.lines, one_by_one.lines)
+
+
+def test_insertion_order_straightens_a_zigzag():
+    """Stops on a line given out of order come back in order along it (either way), each stop once."""
+    from planner_core.route.stops import Stop, insertion_order
+    xs = [0.0, 9.0, 1.0, 8.0, 2.0, 7.0, 3.0, 6.0, 4.0, 5.0]
+    stops = [Stop(i, np.array([x, 0.0, 0.0])) for i, x in enumerate(xs)]
+    out = insertion_order(stops)
+    assert sorted(s.vp for s in out) == list(range(len(xs)))
+    along = [s.point[0] for s in out]
+    assert along == sorted(along) or along == sorted(along, reverse=True)
