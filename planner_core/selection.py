@@ -1,10 +1,10 @@
 """Camera-grade photo preselection: a greedy set multi-cover of the route's candidate photos.
 
-The spiral's overlaps and the gap filling give many more photos than min_views per facet needs.
-Pruning them one by one (route.prune_route with camera.KeptViews) keeps whatever its removal order
-leaves; choosing them instead as a set multi-cover (each pick the photo adding most separate views
-toward min_views, camera.MIN_SEPARATION_DEG apart, a tie to the earlier stop of the route) keeps far
-fewer, and pruning and certification then run on those. The pick is by (photo, facet) pair: a pair
+The spiral's overlaps give many more photos than min_views per facet needs. Pruning them one by one
+(route.prune_route with camera.KeptViews) keeps whatever its removal order leaves; choosing them
+instead as a set multi-cover (each pick the photo adding most separate views toward min_views,
+camera.MIN_SEPARATION_DEG apart, a tie to the earlier stop of the route) keeps far fewer, and gap
+filling, pruning and certification then go on from those. The pick is by (photo, facet) pair: a pair
 is useful while its facet lacks views and its line of sight is apart from the facet's views so far,
 and a photo's gain is its useful pairs, updated only where a pick changed a facet's views.
 """
