@@ -318,11 +318,12 @@ class CameraVisibility(VisibilityModel):
         pitch = pitch_deg(aims)
         return ok & (pitch >= self.pitch_limits_deg[0] - 1e-9) & (pitch <= self.pitch_limits_deg[1] + 1e-9)
 
-    def _in_cone(self, ids: np.ndarray, pts: np.ndarray, position: np.ndarray, direction: np.ndarray) -> np.ndarray:
-        right, vertical = frame_axes(direction)
+    def _in_cone(self, ids: np.ndarray, pts: np.ndarray, position: np.ndarray, direction: np.ndarray,
+                 axes: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        right, vertical = axes if axes is not None else (a[0] for a in frame_axes(direction))
         rel = pts - position
         dist2 = np.einsum("ij,ij->i", rel, rel)
-        inside = in_frame(rel, direction, right[0], vertical[0], self.camera)
+        inside = in_frame(rel, direction, right, vertical, self.camera)
         ids = ids[inside & (dist2 <= self.max_range * self.max_range) & (dist2 > 0)]
         if self.normals is not None and len(ids) * CULL_RATIO > len(self.faces):
             ids = self._facing(ids, position)
@@ -343,10 +344,11 @@ class CameraVisibility(VisibilityModel):
         if not all_vertices:
             return super()._views_filter(ids, pts, positions, directions, all_vertices)
         near = self._blocks_in_view(positions, directions)
+        right, vertical = frame_axes(directions)   # once for all views, not per view
 
         def in_view(i):
             m = np.repeat(near[i], _BLOCK)[:len(ids)]
-            return self._in_cone(ids[m], pts[m], positions[i], directions[i])
+            return self._in_cone(ids[m], pts[m], positions[i], directions[i], (right[i], vertical[i]))
 
         return in_view
 
@@ -399,11 +401,15 @@ class CameraVisibility(VisibilityModel):
         rows, facets = rows[whole], corners.indices[whole].astype(np.int64)
         if keep is not None:
             rows, facets = rows[keep[facets]], facets[keep[facets]]
+        # the centroid tests of the whole batch at once, each facet paired with its view's position
+        ok = quality_ok(positions[rows], self.centroids[facets], self.facet_normals[facets], self.camera,
+                        self.gsd_limit_mm, self.max_incidence_deg)
+        rows, facets = rows[ok], facets[ok]
         cut = np.searchsorted(rows, np.arange(len(cands) + 1))
         need = np.zeros(len(self.vertices), bool)
         passed, targets = [], []
         for r, c in enumerate(cands):
-            f = self.qualified(positions[r], facets[cut[r]:cut[r + 1]])
+            f = facets[cut[r]:cut[r + 1]]
             need[self.faces[f]] = True
             passed.append(f)
             targets.append(c[need[c]])     # in the Morton order of c
