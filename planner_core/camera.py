@@ -442,6 +442,31 @@ class CameraVisibility(VisibilityModel):
 
 # --- the views a plan has so far, for gap filling and pruning ---------------------------------------
 
+class SightPairs:
+    """Every (photo, facet) pair of some photos with its unit line of sight (centroid to photo), sorted by
+    facet and, within a facet, by photo: computed once in the first pass and shared by its tally and the
+    preselection's setup."""
+
+    def __init__(self, facet: np.ndarray, photo: np.ndarray, line: np.ndarray):
+        self.facet, self.photo, self.line = facet, photo, line
+
+    @staticmethod
+    def of(positions: np.ndarray, seen: list[np.ndarray], centroids: np.ndarray) -> "SightPairs":
+        """The pairs of photos at `positions` seeing `seen` (photo i is the i-th given)."""
+        facets, lines = lines_of_sight(np.asarray(positions, dtype=np.float64).reshape(-1, 3), seen, centroids)
+        photo = np.repeat(np.arange(len(seen)), [len(x) for x in seen])
+        order = np.argsort(facets, kind="stable")
+        return SightPairs(facets[order], photo[order], lines[order])
+
+    def among(self, photos: np.ndarray) -> "SightPairs":
+        """The pairs of `photos` (indices of this one's photos), renumbered 0.. in the order given; within
+        a facet they stay in this one's photo order (not the order given)."""
+        local = np.full(int(self.photo.max(initial=-1)) + 1, -1, np.int64)
+        local[np.asarray(photos, dtype=np.int64)] = np.arange(len(photos))
+        keep = local[self.photo] >= 0
+        return SightPairs(self.facet[keep], local[self.photo[keep]], self.line[keep])
+
+
 class ViewTally:
     """Up to `need` lines of sight per facet, pairwise at least MIN_SEPARATION_DEG apart, kept as photos
     are added (a greedy count: never more than the exact one, distinct_views, which the stats use).
@@ -479,12 +504,15 @@ class ViewTally:
     def of(positions: np.ndarray, seen: list[np.ndarray], centroids: np.ndarray, need: int) -> "ViewTally":
         """The tally of the photos added in the order given (their greedy pass, vectorised over the
         facets: the same views as adding them one by one)."""
+        return ViewTally.of_pairs(SightPairs.of(positions, seen, centroids), centroids, need)
+
+    @staticmethod
+    def of_pairs(pairs: SightPairs, centroids: np.ndarray, need: int) -> "ViewTally":
+        """ViewTally.of from the photos' SightPairs (their photo order within a facet is the order added)."""
         tally = ViewTally(centroids, need)
-        facets, lines = lines_of_sight(np.asarray(positions, dtype=np.float64).reshape(-1, 3), seen, tally.centroids)
-        if len(facets) == 0 or tally.need <= 0:
+        if len(pairs.facet) == 0 or tally.need <= 0:
             return tally
-        order = np.argsort(facets, kind="stable")
-        f_sorted, u_sorted = facets[order], lines[order]
+        f_sorted, u_sorted = pairs.facet, pairs.line
         start = np.searchsorted(f_sorted, np.arange(len(tally.centroids)))
         tally.count, taken = _greedy_views(f_sorted, u_sorted, start, len(tally.centroids), tally.need, tally.cos_sep)
         tally.lines = np.where(taken[..., None] >= 0, u_sorted[np.maximum(taken, 0)], 0.0)

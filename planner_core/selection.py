@@ -15,30 +15,27 @@ import math
 
 import numpy as np
 
-from .camera import MIN_SEPARATION_DEG, ViewTally, lines_of_sight
+from .camera import MIN_SEPARATION_DEG, SightPairs, ViewTally
 
 
 class _Pairs:
     """The (photo, facet) pairs of the candidates, sorted by facet, with the views taken so far."""
 
-    def __init__(self, positions: np.ndarray, seen: list[np.ndarray], centroids: np.ndarray, need: int):
-        seen = [np.asarray(s, dtype=np.int64) for s in seen]
-        facets, lines = lines_of_sight(np.asarray(positions, dtype=np.float64).reshape(-1, 3), seen, centroids)
-        photo = np.repeat(np.arange(len(seen)), [len(s) for s in seen])
-        order = np.argsort(facets, kind="stable")
-        self.facet, self.photo, self.line = facets[order], photo[order], lines[order]
+    def __init__(self, sight: SightPairs, n_photos: int, centroids: np.ndarray, need: int):
+        # the order of the pairs within a facet does not matter here: a pick adds one view per facet
+        self.facet, self.photo, self.line = sight.facet, sight.photo, sight.line
         n = len(centroids)
         self.start = np.searchsorted(self.facet, np.arange(n))
         self.end = np.searchsorted(self.facet, np.arange(n), side="right")
         by_photo = np.argsort(self.photo, kind="stable")
-        cut = np.searchsorted(self.photo[by_photo], np.arange(len(seen) + 1))
-        self.pairs_of = [by_photo[cut[i]:cut[i + 1]] for i in range(len(seen))]
+        cut = np.searchsorted(self.photo[by_photo], np.arange(n_photos + 1))
+        self.pairs_of = [by_photo[cut[i]:cut[i + 1]] for i in range(n_photos)]
         self.need = int(need)
         self.cos_sep = math.cos(math.radians(MIN_SEPARATION_DEG))
         self.count = np.zeros(n, np.int64)
         self.views = np.zeros((n, self.need, 3))   # a zero line is apart from every line
         self.useful = np.ones(len(self.facet), bool)
-        self.gain = np.bincount(self.photo, minlength=len(seen)).astype(np.int64)
+        self.gain = np.bincount(self.photo, minlength=n_photos).astype(np.int64)
 
     def tally(self, centroids: np.ndarray) -> ViewTally:
         """The views taken, as a camera.ViewTally (for gap filling to go on from)."""
@@ -68,12 +65,16 @@ class _Pairs:
 
 
 def select_photos(positions: np.ndarray, seen: list[np.ndarray], centroids: np.ndarray, need: int,
-                  eligible: np.ndarray, goal: float = 1.0, min_gain: int = 1) -> tuple[list[int], ViewTally]:
+                  eligible: np.ndarray, goal: float = 1.0, min_gain: int = 1,
+                  sight: SightPairs | None = None) -> tuple[list[int], ViewTally]:
     """The photos (indices into `positions`, in the order given) a greedy set multi-cover takes: each
     pick the photo adding most views toward `need` (ties to the earlier one), until `goal` of the
     `eligible` facets have `need` views or no photo adds `min_gain` views; and the views they give
-    (a ViewTally: the greedy count, as ViewTally.of those photos in the order picked)."""
-    pairs = _Pairs(positions, seen, centroids, need)
+    (a ViewTally: the greedy count, as ViewTally.of those photos in the order picked). `sight`: the
+    photos' SightPairs when already computed."""
+    if sight is None:
+        sight = SightPairs.of(positions, [np.asarray(s, dtype=np.int64) for s in seen], centroids)
+    pairs = _Pairs(sight, len(positions), centroids, need)
     goal_count = goal * int(eligible.sum())
     chosen: list[int] = []
     while len(chosen) < len(positions):

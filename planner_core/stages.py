@@ -179,9 +179,22 @@ class Sighting:
     first_pass: float            # coverage_inspectable of the first pass
     sample_offsets: tuple[float, ...] = (0.0,)   # the samples of each curve: (0.0, 0.5) once densified
     min_views: int | None = None  # with a camera: the separate views each facet needs
+    # with a camera: the first pass's viewpoints (pool indices) and their camera.SightPairs
+    first_vps: np.ndarray | None = None
+    first_sight: cam.SightPairs | None = None
 
     def coverage_of(self, vps):
         return coverage_of(self.pool, self.vis, self.min_views, vps)
+
+    def sight_pairs(self, vps: list[int]) -> cam.SightPairs | None:
+        """The SightPairs of viewpoints `vps` (pool indices) from the first pass's, None when some of them
+        came later (a retried curve, the densified samples)."""
+        if self.first_sight is None:
+            return None
+        at = np.full(len(self.pool.alive), -1, np.int64)
+        at[self.first_vps] = np.arange(len(self.first_vps))
+        mine = at[np.asarray(vps, dtype=np.int64)]
+        return None if np.any(mine < 0) else self.first_sight.among(mine)
 
     def views_book(self):
         """Pruning's book (route.prune_route's `views`): None for the paper's, camera.KeptViews with a camera."""
@@ -287,9 +300,14 @@ def first_pass(run: PlanRun) -> Sighting:
     pool = ViewpointPool()
     # its ray batches are most of a big mesh's plan: their share done is reported as it goes
     pool.add(*source.generate(on_batch=run.progress.within("visibility", *run.span)))
-    min_views = None if params.camera is None else params.min_views
-    first = covered_facets(coverage_of(pool, vis, min_views, np.nonzero(pool.alive)[0]))
-    return Sighting(safety, vis, source, pool, st.inspectable_share(first), min_views=min_views)
+    vps = np.nonzero(pool.alive)[0]
+    if params.camera is None:
+        return Sighting(safety, vis, source, pool, st.inspectable_share(coverage_of(pool, vis, None, vps)))
+    # the lines of sight of every candidate, once: the tally here and the preselection's setup share them
+    sight = cam.SightPairs.of(pool.vps.position[vps], [pool.seen[i] for i in vps], vis.centroids)
+    first = cam.ViewTally.of_pairs(sight, vis.centroids, params.min_views).covered
+    return Sighting(safety, vis, source, pool, st.inspectable_share(first), min_views=params.min_views,
+                    first_vps=vps, first_sight=sight)
 
 
 def densify(run: PlanRun) -> bool:
@@ -334,7 +352,7 @@ def _preselect(stops: list[Stop], sighting: Sighting, inspectable: np.ndarray, g
     pool = sighting.pool
     photos = list(dict.fromkeys(s.vp for s in stops if s.vp is not None))
     chosen, tally = select_photos(pool.vps.position[photos], [pool.seen[i] for i in photos], sighting.vis.centroids,
-                                  sighting.min_views, inspectable, goal)
+                                  sighting.min_views, inspectable, goal, sight=sighting.sight_pairs(photos))
     if (tally.covered & inspectable).sum() < goal * inspectable.sum():
         books.count("preselection_dropped", 0)
         return stops, tally
