@@ -446,8 +446,8 @@ class SightPairs:
     facet and, within a facet, by photo: computed once in the first pass and shared by its tally and the
     preselection's setup."""
 
-    def __init__(self, facet: np.ndarray, photo: np.ndarray, line: np.ndarray):
-        self.facet, self.photo, self.line = facet, photo, line
+    def __init__(self, facet: np.ndarray, photo: np.ndarray, line: np.ndarray, n_photos: int):
+        self.facet, self.photo, self.line, self.n_photos = facet, photo, line, int(n_photos)
 
     @staticmethod
     def of(positions: np.ndarray, seen: list[np.ndarray], centroids: np.ndarray) -> "SightPairs":
@@ -455,15 +455,15 @@ class SightPairs:
         facets, lines = lines_of_sight(np.asarray(positions, dtype=np.float64).reshape(-1, 3), seen, centroids)
         photo = np.repeat(np.arange(len(seen)), [len(x) for x in seen])
         order = np.argsort(facets, kind="stable")
-        return SightPairs(facets[order], photo[order], lines[order])
+        return SightPairs(facets[order], photo[order], lines[order], len(seen))
 
     def among(self, photos: np.ndarray) -> "SightPairs":
         """The pairs of `photos` (indices of this one's photos), renumbered 0.. in the order given; within
         a facet they stay in this one's photo order (not the order given)."""
-        local = np.full(int(self.photo.max(initial=-1)) + 1, -1, np.int64)
+        local = np.full(self.n_photos, -1, np.int64)
         local[np.asarray(photos, dtype=np.int64)] = np.arange(len(photos))
         keep = local[self.photo] >= 0
-        return SightPairs(self.facet[keep], local[self.photo[keep]], self.line[keep])
+        return SightPairs(self.facet[keep], local[self.photo[keep]], self.line[keep], len(photos))
 
 
 class ViewTally:

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from planner_core.camera import ViewTally
+from planner_core.camera import SightPairs, ViewTally
 from planner_core.selection import select_photos
 
 COS_SEP = math.cos(math.radians(5.0))
@@ -69,6 +69,24 @@ def test_selection_picks_as_the_brute_force_greedy():
             tally = ViewTally(centres, need)
             for p in got:
                 tally.add(positions[p], seen[p])
+            assert tally.count.tolist() == [len(views[f]) for f in range(len(centres))]
+
+
+def test_selection_from_shared_pairs_picks_as_the_brute_force_greedy():
+    """The preselection's setup taken from a larger set's lines of sight (SightPairs.among, as the plan
+    shares the first pass's): a subset of the photos, given in a shuffled order, so that within a facet
+    the pairs are not in the order given; the picks are the brute-force greedy's on that subset."""
+    for seed in range(8):
+        positions, seen, centres = _scene(seed, n_photos=40)
+        rng = np.random.default_rng(200 + seed)
+        subset = rng.permutation(40)[:25]
+        shared = SightPairs.of(positions, seen, centres).among(subset)
+        sub_pos, sub_seen = positions[subset], [seen[i] for i in subset]
+        eligible = rng.random(len(centres)) < 0.8
+        for need, goal in ((3, 1.0), (2, 0.7), (1, 1.0)):
+            want, views = _brute_greedy(sub_pos, sub_seen, centres, need, eligible, goal)
+            got, tally = select_photos(sub_pos, sub_seen, centres, need, eligible, goal, sight=shared)
+            assert got == want, (seed, need, goal)
             assert tally.count.tolist() == [len(views[f]) for f in range(len(centres))]
 
 
