@@ -401,32 +401,29 @@ class CameraVisibility(VisibilityModel):
         rows, facets = rows[whole], corners.indices[whole].astype(np.int64)
         if keep is not None:
             rows, facets = rows[keep[facets]], facets[keep[facets]]
-        # the centroid tests of the whole batch at once, each facet paired with its view's position
-        ok = quality_ok(positions[rows], self.centroids[facets], self.facet_normals[facets], self.camera,
-                        self.gsd_limit_mm, self.max_incidence_deg)
-        rows, facets = rows[ok], facets[ok]
-        return self._unoccluded(positions, len(cands), rows, facets)
-
-    def _unoccluded(self, positions: np.ndarray, n_views: int, rows: np.ndarray, facets: np.ndarray) -> list[np.ndarray]:
-        """Per view, the sorted facets of the (view `rows`, `facets`) pairs whose corner rays are all
-        unoccluded. One ray per view and corner, cast in the Morton order of the corners (by rank)."""
-        n_v = len(self.vertices)
-        corner_rank = self.rank[self.faces[facets]]                       # (pairs, 3)
-        rays = sparse.csr_matrix((np.ones(corner_rank.size, np.int32),
-                                  (np.repeat(rows, 3), corner_rank.ravel())), shape=(n_views, n_v))
-        rays.sum_duplicates()
-        rays.sort_indices()
-        n_rays = np.diff(rays.indptr)
-        flat = self.order[rays.indices]
+        cut = np.searchsorted(rows, np.arange(len(cands) + 1))
+        need = np.zeros(len(self.vertices), bool)
+        passed, targets = [], []
+        for r, c in enumerate(cands):
+            f = self.qualified(positions[r], facets[cut[r]:cut[r + 1]])
+            need[self.faces[f]] = True
+            passed.append(f)
+            targets.append(c[need[c]])     # in the Morton order of c
+            need[c] = False
+        n_rays = np.array([len(t) for t in targets], dtype=np.int64)
+        flat = np.concatenate(targets) if n_rays.sum() else np.zeros(0, np.int64)
         self.rays_cast += len(flat)
         occ = self.caster.occluded(np.repeat(positions, n_rays, axis=0), self.vertices[flat], self.end_margin)
-        # each pair's corners among the rays (the keys view * n_v + rank are sorted, rows then ranks)
-        keys = np.repeat(np.arange(n_views, dtype=np.int64), n_rays) * n_v + rays.indices
-        at = np.searchsorted(keys, rows[:, None] * n_v + corner_rank)
-        whole = ~np.any(occ[at], axis=1)
-        rows, facets = rows[whole], facets[whole]
-        cut = np.searchsorted(rows, np.arange(n_views + 1))
-        return [np.sort(facets[cut[r]:cut[r + 1]]) for r in range(n_views)]
+        ray_cut = np.concatenate([[0], np.cumsum(n_rays)])
+        seen = np.zeros(len(self.vertices), bool)
+        out = []
+        for r, f in enumerate(passed):
+            hit = flat[ray_cut[r]:ray_cut[r + 1]]
+            seen[hit] = ~occ[ray_cut[r]:ray_cut[r + 1]]
+            tri = self.faces[f]
+            out.append(np.sort(f[seen[tri[:, 0]] & seen[tri[:, 1]] & seen[tri[:, 2]]]))
+            seen[hit] = False
+        return out
 
     def best_gsd_mm(self, positions: np.ndarray, seen: list[np.ndarray]) -> np.ndarray:
         """Per facet, the finest GSD (mm/px) of the photos that cover it (inf where none does)."""
