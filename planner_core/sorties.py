@@ -207,10 +207,12 @@ def sorties_stats(sorties: list[Sortie]) -> dict:
 
 
 def clear_takeoff(first_point: np.ndarray, ground_z: float, safety, params: PlanParams,
-                  bounds: np.ndarray) -> np.ndarray:
+                  bounds: np.ndarray, joined=None) -> np.ndarray:
     """The default take-off point: on the ground below the first waypoint, or, where that is under or
     beside the structure (`bounds`, a first viewpoint above a roof), the nearest place straight out from
-    the structure's centre whose launch point is safe and whose climb to it meets no occupied voxel."""
+    the structure's centre whose launch point is safe and whose climb to it meets no occupied voxel.
+    `joined` (points -> bools), when given, must also accept the launch point (free space that joins it
+    to the route)."""
     first = np.asarray(first_point, dtype=np.float64)
     lo, hi = np.asarray(bounds, dtype=np.float64)[:, :2]
     reach_m = float(np.linalg.norm(hi - lo)) + params.view_distance
@@ -223,7 +225,8 @@ def clear_takeoff(first_point: np.ndarray, ground_z: float, safety, params: Plan
         takeoff = np.array([xy[0], xy[1], float(ground_z)])
         launch = launch_point(takeoff, params)
         column = takeoff + (launch - takeoff) * np.linspace(0.0, 1.0, 16)[:, None]
-        if safety.points_ok(launch[None])[0] and not safety.occupied(column).any():
+        if safety.points_ok(launch[None])[0] and not safety.occupied(column).any() and \
+                (joined is None or joined(launch[None])[0]):
             return takeoff
     return default_takeoff(first[None], ground_z)
 

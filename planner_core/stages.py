@@ -450,23 +450,41 @@ def _lost_with(dropped: list[int], stops: list[Stop], sighting: Sighting, inspec
 
 def fly_sorties(run: PlanRun) -> Sorties:
     """Missions that fit the aircraft, each from and back to the take-off point."""
-    params, stops, safety = run.params, run.certified.stops, run.sighting.safety
-    bounds = run.surface.loaded.surface.bounds
-    takeoff = params.takeoff
+    params, stops = run.params, run.certified.stops
     # the transits' searches get a time budget of their own: the certification's, spent on a loaded
     # machine, would otherwise fail the plan for want of a transit that exists
     run.certified.detours.deadline = time.perf_counter() + params.detour_time_s
+    takeoff = params.takeoff
     if takeoff is None and stops:
-        takeoff = clear_takeoff(stops[0].point, run.surface.ground_z, safety, params, bounds)
+        takeoff = _default_takeoff(run)
     try:
-        sorties = split_sorties([s.point for s in stops], [s.vp for s in stops], params,
-                                make_connect(safety, run.certified.detours), takeoff=takeoff,
-                                ground_z=run.surface.ground_z, ceiling=run.surface.world.ceiling)
+        try:
+            return Sorties(_split_sorties(run, takeoff), takeoff)
+        except PlanningFailed:
+            if params.takeoff is not None or not stops:
+                raise
+            # the point below the first waypoint may lie in a pocket the route does not join (the hollow
+            # of a cooling tower under the ceiling): the nearest take-off the detour grid joins to it
+            joined = _default_takeoff(run, run.certified.detours.reachable_from(stops[0].point))
+            if np.array_equal(joined, takeoff):
+                raise
+            return Sorties(_split_sorties(run, joined), joined)
     except PlanningFailed as exc:
         # a plan the aircraft cannot fly is no success: it fails, saying which limit and where
         raise PlanningFailed(f"no flyable sortie: {exc.message}", code="no_flyable_sortie",
                              details={"cause": exc.code, **exc.details}) from None
-    return Sorties(sorties, takeoff)
+
+
+def _default_takeoff(run: PlanRun, joined=None) -> np.ndarray:
+    return clear_takeoff(run.certified.stops[0].point, run.surface.ground_z, run.sighting.safety, run.params,
+                         run.surface.loaded.surface.bounds, joined)
+
+
+def _split_sorties(run: PlanRun, takeoff: np.ndarray) -> list:
+    stops = run.certified.stops
+    return split_sorties([s.point for s in stops], [s.vp for s in stops], run.params,
+                         make_connect(run.sighting.safety, run.certified.detours), takeoff=takeoff,
+                         ground_z=run.surface.ground_z, ceiling=run.surface.world.ceiling)
 
 
 def plan_document(run: PlanRun) -> Plan:

@@ -169,3 +169,30 @@ def test_sortie_json_feeds_the_exporters():
     assert sum(a == "photo" for a in table.action) == 4
     z = zipfile.ZipFile(io.BytesIO(render_exports(doc, ["litchi"])["litchi"].content))
     assert len([n for n in z.namelist() if n.endswith(".csv")]) == 3
+
+
+class _OpenSky:
+    """Safety of empty space: every point safe, nothing occupied."""
+
+    def __init__(self, safe_distance: float = 2.0):
+        self.safe_distance = safe_distance
+
+    def points_ok(self, points):
+        return np.ones(len(points), bool)
+
+    def occupied(self, points):
+        return np.zeros(len(points), bool)
+
+
+def test_default_takeoff_leaves_a_pocket_the_route_does_not_join():
+    # the first waypoint above a closed hollow (here: within 10 m of the origin in plan): below it is the
+    # hollow's floor; the take-off must be the nearest point straight out that is outside it
+    from planner_core.sorties import clear_takeoff
+
+    params, bounds = PlanParams(), np.array([[-30.0, -30.0, 0.0], [30.0, 30.0, 100.0]])
+    first = np.array([5.0, 0.0, 80.0])
+    below = clear_takeoff(first, 0.0, _OpenSky(), params, bounds)
+    assert np.allclose(below, [5.0, 0.0, 0.0])
+    outside = clear_takeoff(first, 0.0, _OpenSky(), params, bounds,
+                            joined=lambda pts: np.hypot(pts[:, 0], pts[:, 1]) > 10.0)
+    assert outside[2] == 0.0 and outside[1] == 0.0 and 10.0 < outside[0] <= 10.0 + 2.0
