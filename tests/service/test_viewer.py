@@ -409,8 +409,10 @@ def test_viewer_colours_by_gsd_and_draws_the_world(embedded, browser, camera_pla
         by_gsd = np.asarray(Image.open(io.BytesIO(page.locator("#scene canvas").screenshot())).convert("RGB"))
         green = lambda r, g, b: (g > r + 40) & (g > b + 40)              # noqa: E731  the covered colour
         purple = lambda r, g, b: (b > g + 60) & (b > 80) & (r < b + 40)  # noqa: E731  the ramp's fine end
-        assert share(by_coverage, green) > 0.01 and share(by_gsd, green) < 0.001
-        assert share(by_gsd, purple) > 0.01 and share(by_coverage, purple) < 0.001
+        # how much of the frame the structure fills depends on the plan (the view frames the whole flight):
+        # each mode's colour where the other has none, not a coverage figure
+        assert share(by_coverage, green) > 0.005 and share(by_gsd, green) < 0.001
+        assert share(by_gsd, purple) > 0.005 and share(by_coverage, purple) < 0.001
         # the same pixels elsewhere: only the structure changed colour
         assert (by_gsd != by_coverage).any(axis=2).mean() < 0.5
 
