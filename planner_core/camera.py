@@ -438,6 +438,11 @@ class CameraVisibility(VisibilityModel):
 
 # --- the views a plan has so far, for gap filling and pruning ---------------------------------------
 
+def flat_ranges(start: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """The indices start[k] .. start[k] + lengths[k] - 1 of every k, concatenated in order."""
+    return np.repeat(start - np.cumsum(lengths) + lengths, lengths) + np.arange(int(lengths.sum()))
+
+
 class SightPairs:
     """Every (photo, facet) pair of some photos with its unit line of sight (centroid to photo), sorted by
     facet and, within a facet, by photo: computed once in the first pass and shared by its tally and the
@@ -453,6 +458,11 @@ class SightPairs:
         photo = np.repeat(np.arange(len(seen)), [len(x) for x in seen])
         order = np.argsort(facets, kind="stable")
         return SightPairs(facets[order], photo[order], lines[order], len(seen))
+
+    def spans(self, n_facets: int) -> tuple[np.ndarray, np.ndarray]:
+        """Per facet, the first and one past the last of its pairs."""
+        facets = np.arange(n_facets)
+        return np.searchsorted(self.facet, facets), np.searchsorted(self.facet, facets, side="right")
 
     def among(self, photos: np.ndarray) -> "SightPairs":
         """The pairs of `photos` (indices of this one's photos), renumbered 0.. in the order given; within
@@ -509,7 +519,7 @@ class ViewTally:
         if len(pairs.facet) == 0 or tally.need <= 0:
             return tally
         f_sorted, u_sorted = pairs.facet, pairs.line
-        start = np.searchsorted(f_sorted, np.arange(len(tally.centroids)))
+        start, _ = pairs.spans(len(tally.centroids))
         tally.count, taken = _greedy_views(f_sorted, u_sorted, start, len(tally.centroids), tally.need, tally.cos_sep)
         tally.lines = np.where(taken[..., None] >= 0, u_sorted[np.maximum(taken, 0)], 0.0)
         return tally
@@ -532,14 +542,10 @@ class KeptViews:
     def __init__(self, photos: list[int], positions: np.ndarray, seen_of, centroids: np.ndarray, need: int):
         self.need = int(need)
         self.cos_sep = math.cos(math.radians(MIN_SEPARATION_DEG))
-        seen = [np.asarray(seen_of(p), dtype=np.int64) for p in photos]
-        facets, lines = lines_of_sight(np.asarray(positions, dtype=np.float64).reshape(-1, 3), seen, centroids)
-        owner = np.repeat(np.asarray(photos, dtype=np.int64), [len(x) for x in seen])
-        order = np.argsort(facets, kind="stable")
-        self.facet, self.photo, self.line = facets[order], owner[order], lines[order]
+        sight = SightPairs.of(positions, [np.asarray(seen_of(p), dtype=np.int64) for p in photos], centroids)
+        self.facet, self.photo, self.line = sight.facet, np.asarray(photos, dtype=np.int64)[sight.photo], sight.line
         n, n_pairs = len(centroids), len(self.facet)
-        self.start = np.searchsorted(self.facet, np.arange(n))
-        self.end = np.searchsorted(self.facet, np.arange(n), side="right")
+        self.start, self.end = sight.spans(n)
         _, self.held = _greedy_views(self.facet, self.line, self.start, n, self.need, self.cos_sep)
         self.held_count = (self.held >= 0).sum(axis=1)
         # the held views' lines (zero in an empty slot: a zero line is apart from every line)
@@ -578,7 +584,7 @@ class KeptViews:
         if window is not None:
             lengths = np.minimum(lengths, window)
         group = np.repeat(np.arange(len(f)), lengths)
-        cand = np.repeat(self.start[f] - np.cumsum(lengths) + lengths, lengths) + np.arange(int(lengths.sum()))
+        cand = flat_ranges(self.start[f], lengths)
         ok = self.alive[cand] & ~self.is_held[cand]
         return group[ok], cand[ok]
 

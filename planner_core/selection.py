@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .camera import MIN_SEPARATION_DEG, SightPairs, ViewTally
+from .camera import MIN_SEPARATION_DEG, SightPairs, ViewTally, flat_ranges
 
 
 class _Pairs:
@@ -25,8 +25,7 @@ class _Pairs:
         # the order of the pairs within a facet does not matter here: a pick adds one view per facet
         self.facet, self.photo, self.line = sight.facet, sight.photo, sight.line
         n = len(centroids)
-        self.start = np.searchsorted(self.facet, np.arange(n))
-        self.end = np.searchsorted(self.facet, np.arange(n), side="right")
+        self.start, self.end = sight.spans(n)
         by_photo = np.argsort(self.photo, kind="stable")
         cut = np.searchsorted(self.photo[by_photo], np.arange(n_photos + 1))
         self.pairs_of = [by_photo[cut[i]:cut[i + 1]] for i in range(n_photos)]
@@ -52,7 +51,7 @@ class _Pairs:
         self.views[f, self.count[f]] = self.line[added]
         self.count[f] += 1
         lengths = self.end[f] - self.start[f]
-        pairs = np.repeat(self.start[f] - np.cumsum(lengths) + lengths, lengths) + np.arange(int(lengths.sum()))
+        pairs = flat_ranges(self.start[f], lengths)
         pairs = pairs[self.useful[pairs]]
         g = self.facet[pairs]
         # a useful pair was apart from its facet's views before: only the view just added can change that

@@ -237,6 +237,14 @@ class Certified:
     dropped: list[int]           # pool indices of the viewpoints dropped as unreachable
     detours: DetourPlanner
 
+    def joined_to_route(self):
+        """A test of points (points -> bools): free space the detour grid joins to the route's first
+        stop; None where the route needed no detours (its air was never in question, and the grid is
+        not built for it)."""
+        if self.detours.free is None or not self.stops:
+            return None
+        return self.detours.reachable_from(self.stops[0].point)
+
 
 @dataclass
 class Sorties:
@@ -337,7 +345,7 @@ def _insert_gap_viewpoints(stops: list[Stop], pool: ViewpointPool, vps: Viewpoin
     pts = np.array([s.point for s in stops], dtype=np.float64).reshape(-1, 3)
     for idx in pool.add(vps, seen):
         p = pool.vps.position[idx]
-        at = insertion_index(pts, p) if len(pts) >= 2 else len(pts)
+        at = insertion_index(pts, p)
         stops.insert(at, Stop(int(idx), p))
         pts = np.insert(pts, at, p, axis=0)
 
@@ -458,33 +466,21 @@ def fly_sorties(run: PlanRun) -> Sorties:
     if takeoff is None and stops:
         takeoff = _default_takeoff(run)
     try:
-        try:
-            return Sorties(_split_sorties(run, takeoff), takeoff)
-        except PlanningFailed:
-            if params.takeoff is not None or not stops:
-                raise
-            # the point below the first waypoint may lie in a pocket the route does not join (the hollow
-            # of a cooling tower under the ceiling): the nearest take-off the detour grid joins to it
-            joined = _default_takeoff(run, run.certified.detours.reachable_from(stops[0].point))
-            if np.array_equal(joined, takeoff):
-                raise
-            return Sorties(_split_sorties(run, joined), joined)
+        sorties = split_sorties([s.point for s in stops], [s.vp for s in stops], params,
+                                make_connect(run.sighting.safety, run.certified.detours), takeoff=takeoff,
+                                ground_z=run.surface.ground_z, ceiling=run.surface.world.ceiling)
     except PlanningFailed as exc:
         # a plan the aircraft cannot fly is no success: it fails, saying which limit and where
         raise PlanningFailed(f"no flyable sortie: {exc.message}", code="no_flyable_sortie",
                              details={"cause": exc.code, **exc.details}) from None
+    return Sorties(sorties, takeoff)
 
 
-def _default_takeoff(run: PlanRun, joined=None) -> np.ndarray:
+def _default_takeoff(run: PlanRun) -> np.ndarray:
+    """clear_takeoff below the first waypoint, where the route's air is (the point below may lie in a
+    pocket the route does not join, e.g. the hollow of a cooling tower under the ceiling)."""
     return clear_takeoff(run.certified.stops[0].point, run.surface.ground_z, run.sighting.safety, run.params,
-                         run.surface.loaded.surface.bounds, joined)
-
-
-def _split_sorties(run: PlanRun, takeoff: np.ndarray) -> list:
-    stops = run.certified.stops
-    return split_sorties([s.point for s in stops], [s.vp for s in stops], run.params,
-                         make_connect(run.sighting.safety, run.certified.detours), takeoff=takeoff,
-                         ground_z=run.surface.ground_z, ceiling=run.surface.world.ceiling)
+                         run.surface.loaded.surface.bounds, run.certified.joined_to_route())
 
 
 def plan_document(run: PlanRun) -> Plan:
@@ -555,11 +551,9 @@ def _explain_shortfall(run: PlanRun, covered: np.ndarray, coverage_insp: float) 
     params, st, sighting, surface = run.params, run.structure, run.sighting, run.surface
     unseen = ~covered & st.inspectable
     with run.books.timed("sight_survey"):
-        detours = run.certified.detours
-        # positions no route reaches do not count as in sight (the survey asks from the first stop's air)
-        reachable = detours.reachable_from(run.certified.stops[0].point) if detours.free is not None else None
+        # positions no route reaches do not count as in sight
         survey = sight_survey(np.nonzero(unseen)[0], sighting.vis, sighting.safety, params.view_distance,
-                              reachable=reachable)
+                              reachable=run.certified.joined_to_route())
     message = (f"coverage of inspectable facets {coverage_insp:.4f} is below the target {params.coverage_target:g}: "
                f"{int(unseen.sum())} inspectable facets are unseen. "
                + survey_message(survey, params, coverage_insp, int(st.inspectable.sum())))

@@ -109,12 +109,9 @@ ANY_VERSION = VERSION.where(PlanRow.id == bindparam("plan_id"))
 
 
 @functools.cache
-def _driver_sql(dialect_name: str, owned: bool) -> tuple[str, tuple[str, ...] | None]:
-    """VERSION compiled once for a driver: its SQL and, for positional parameter styles, the parameter names
-    in order."""
-    from sqlalchemy.dialects import postgresql, sqlite
-
-    dialect = {"sqlite": sqlite.dialect, "postgresql": postgresql.psycopg.dialect}[dialect_name]()
+def _driver_sql(dialect, owned: bool) -> tuple[str, tuple[str, ...] | None]:
+    """VERSION compiled once for an engine's dialect: its SQL and, for positional parameter styles, the
+    parameter names in order."""
     compiled = (ONE_VERSION if owned else ANY_VERSION).compile(dialect=dialect)
     return compiled.string, (tuple(compiled.positiontup) if compiled.positiontup else None)
 
@@ -123,7 +120,7 @@ def read_version(conn, plan_id: str, owner: str | None) -> tuple | None:
     """The version of plan `plan_id` (of `owner`; None: of any owner) as the driver gives its columns (the
     first is the status), or None when there is no such plan. A cached poll's one query: run as driver SQL,
     since SQLAlchemy's per-execution parameter processing would cost more than the lookup itself."""
-    sql, names = _driver_sql(conn.dialect.name, owner is not None)
+    sql, names = _driver_sql(conn.dialect, owner is not None)
     params = {"plan_id": plan_id, "owner": owner}
     row = conn.exec_driver_sql(sql, tuple(params[n] for n in names) if names else params).first()
     return None if row is None else tuple(row)

@@ -17,14 +17,14 @@ class Stop:
 
 def cheapest_insertion(stops: list[Stop], point: np.ndarray) -> int:
     """Index at which inserting `point` lengthens the path least."""
-    if len(stops) < 2:
-        return len(stops)
-    return insertion_index(np.array([s.point for s in stops]), point)
+    return insertion_index(np.array([s.point for s in stops]).reshape(-1, 3), point)
 
 
 def insertion_index(pts: np.ndarray, point: np.ndarray) -> int:
-    """cheapest_insertion on the stops' points (n, 3), n >= 2: for callers that insert many points and
-    keep the array, not a list of stops to convert each time."""
+    """cheapest_insertion on the stops' points (n, 3): for callers that insert many points and keep the
+    array, not a list of stops to convert each time."""
+    if len(pts) < 2:
+        return len(pts)
     a, b = pts[:-1], pts[1:]
     extra = np.linalg.norm(a - point, axis=1) + np.linalg.norm(b - point, axis=1) - np.linalg.norm(b - a, axis=1)
     j = int(np.argmin(extra))
