@@ -156,14 +156,16 @@ def quality_ok(position: np.ndarray, centroids: np.ndarray, normals: np.ndarray,
     """The centroid tests of the contract for facets seen from `position` (3,) (or positions (k, 3)
     paired with the facets): GSD at most gsd_mm, incidence at most max_incidence_deg (None: no limit)."""
     los = np.asarray(position, dtype=np.float64) - centroids
-    dist = np.linalg.norm(los, axis=-1)
+    shape = los.shape[:-1]
+    los = los.reshape(-1, 3)   # einsum's row dots: this runs once per view on thousands of facets
+    dist = np.sqrt(np.einsum("ij,ij->i", los, los))
     ok = dist > 0
     if gsd_mm is not None:
         ok &= camera.gsd_mm(dist) <= gsd_mm
     if max_incidence_deg is not None:
-        cos_inc = np.abs(np.sum(los * normals, axis=-1)) / np.maximum(dist, 1e-300)
+        cos_inc = np.abs(np.einsum("ij,ij->i", los, np.broadcast_to(normals, shape + (3,)).reshape(-1, 3))) / np.maximum(dist, 1e-300)
         ok &= cos_inc >= math.cos(math.radians(max_incidence_deg)) - 1e-12
-    return ok
+    return ok.reshape(shape)
 
 
 def incidence_deg(position, centroids: np.ndarray, normals: np.ndarray) -> np.ndarray:
@@ -212,9 +214,11 @@ def _greedy_views(f_sorted: np.ndarray, u_sorted: np.ndarray, start: np.ndarray,
     if len(f_sorted) == 0:
         return counts, taken
     rank = np.arange(len(f_sorted)) - start[f_sorted]
+    by_rank = np.argsort(rank, kind="stable")   # the pairs of each rank, in order, by one sort
+    cut = np.searchsorted(rank[by_rank], np.arange(int(rank.max()) + 2))
     kept = np.zeros((n_facets, cap, 3))
-    for r in range(int(rank.max()) + 1):
-        at = np.nonzero(rank == r)[0]
+    for r in range(len(cut) - 1):
+        at = by_rank[cut[r]:cut[r + 1]]
         f = f_sorted[at]
         room = counts[f] < cap
         at, f = at[room], f[room]
@@ -272,8 +276,8 @@ def lines_of_sight(positions: np.ndarray, seen: list[np.ndarray], centroids: np.
     if counts.sum() == 0:
         return np.zeros(0, np.int64), np.zeros((0, 3))
     facets = np.concatenate(seen).astype(np.int64)
-    los = np.repeat(np.asarray(positions, dtype=np.float64), counts, axis=0) - centroids[facets]
-    return facets, los / np.maximum(np.linalg.norm(los, axis=1, keepdims=True), 1e-300)
+    los = np.repeat(np.asarray(positions, dtype=np.float64), counts, axis=0) - np.take(centroids, facets, axis=0)
+    return facets, los / np.maximum(np.sqrt(np.einsum("ij,ij->i", los, los))[:, None], 1e-300)
 
 
 def views_per_facet(positions: np.ndarray, seen: list[np.ndarray], centroids: np.ndarray, cap: int) -> np.ndarray:
@@ -323,7 +327,11 @@ class CameraVisibility(VisibilityModel):
         right, vertical = axes if axes is not None else (a[0] for a in frame_axes(direction))
         rel = pts - position
         dist2 = np.einsum("ij,ij->i", rel, rel)
-        inside = in_frame(rel, direction, right, vertical, self.camera)
+        # in_frame's test with the three axes in one product (this runs once per view on every vertex
+        # near the frame)
+        th, tv = self.camera.half_tangents
+        z, x, y = (rel @ np.stack([direction, right, vertical], axis=1)).T
+        inside = (z > 0.0) & (np.abs(x) <= th * z) & (np.abs(y) <= tv * z)
         ids = ids[inside & (dist2 <= self.max_range * self.max_range) & (dist2 > 0)]
         if self.normals is not None and len(ids) * CULL_RATIO > len(self.faces):
             ids = self._facing(ids, position)
@@ -331,8 +339,9 @@ class CameraVisibility(VisibilityModel):
 
     def qualified(self, position: np.ndarray, facets: np.ndarray) -> np.ndarray:
         """Those of `facets` (seen by corner rays from `position`) that pass the centroid tests."""
-        ok = quality_ok(position, self.centroids[facets], self.facet_normals[facets], self.camera,
-                        self.gsd_limit_mm, self.max_incidence_deg)
+        # np.take: a row gather several times faster than fancy indexing
+        ok = quality_ok(position, np.take(self.centroids, facets, axis=0), np.take(self.facet_normals, facets, axis=0),
+                        self.camera, self.gsd_limit_mm, self.max_incidence_deg)
         return facets[ok]
 
     # VisibilityModel.visible_facets by the camera's contract, in an order that spares work: the blocks of
@@ -406,7 +415,7 @@ class CameraVisibility(VisibilityModel):
         passed, targets = [], []
         for r, c in enumerate(cands):
             f = self.qualified(positions[r], facets[cut[r]:cut[r + 1]])
-            need[self.faces[f]] = True
+            need[np.take(self.faces, f, axis=0)] = True
             passed.append(f)
             targets.append(c[need[c]])     # in the Morton order of c
             need[c] = False
@@ -420,7 +429,7 @@ class CameraVisibility(VisibilityModel):
         for r, f in enumerate(passed):
             hit = flat[ray_cut[r]:ray_cut[r + 1]]
             seen[hit] = ~occ[ray_cut[r]:ray_cut[r + 1]]
-            tri = self.faces[f]
+            tri = np.take(self.faces, f, axis=0)
             out.append(np.sort(f[seen[tri[:, 0]] & seen[tri[:, 1]] & seen[tri[:, 2]]]))
             seen[hit] = False
         return out
@@ -457,7 +466,7 @@ class SightPairs:
         facets, lines = lines_of_sight(np.asarray(positions, dtype=np.float64).reshape(-1, 3), seen, centroids)
         photo = np.repeat(np.arange(len(seen)), [len(x) for x in seen])
         order = np.argsort(facets, kind="stable")
-        return SightPairs(facets[order], photo[order], lines[order], len(seen))
+        return SightPairs(facets[order], photo[order], np.take(lines, order, axis=0), len(seen))
 
     def spans(self, n_facets: int) -> tuple[np.ndarray, np.ndarray]:
         """Per facet, the first and one past the last of its pairs."""

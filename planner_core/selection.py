@@ -55,7 +55,8 @@ class _Pairs:
         pairs = pairs[self.useful[pairs]]
         g = self.facet[pairs]
         # a useful pair was apart from its facet's views before: only the view just added can change that
-        dots = np.einsum("kj,kj->k", self.views[g, self.count[g] - 1], self.line[pairs])
+        last = np.take(self.views.reshape(-1, 3), g * self.need + self.count[g] - 1, axis=0)
+        dots = np.einsum("kj,kj->k", last, np.take(self.line, pairs, axis=0))
         still = (self.count[g] < self.need) & (dots <= self.cos_sep)
         lost = pairs[~still]
         self.useful[lost] = False
