@@ -355,15 +355,13 @@ def _preselect(stops: list[Stop], sighting: Sighting, inspectable: np.ndarray, g
     """Camera-grade: the route's photos a set multi-cover takes (selection.select_photos) until `goal`
     of the inspectable facets have min_views, in route order, and the views they give; the other photos
     and the bare waypoints between them leave the route (counted as `preselection_dropped`). Where the
-    photos fall short of the goal every view they give is wanted: all stay, and pruning, which weighs
-    the path, decides."""
+    photos fall short of the goal the cover goes on until no photo adds a view: those left add none
+    to the views taken, and pruning and untangling a route of every candidate cost minutes on a big
+    structure."""
     pool = sighting.pool
     photos = list(dict.fromkeys(s.vp for s in stops if s.vp is not None))
     chosen, tally = select_photos(pool.vps.position[photos], [pool.seen[i] for i in photos], sighting.vis.centroids,
                                   sighting.min_views, inspectable, goal, sight=sighting.sight_pairs(photos))
-    if (tally.covered & inspectable).sum() < goal * inspectable.sum():
-        books.count("preselection_dropped", 0)
-        return stops, tally
     keep = {photos[i] for i in chosen}
     dropped = [vp for vp in photos if vp not in keep]
     pool.alive[dropped] = False

@@ -128,3 +128,23 @@ def test_cooling_tower_outer_wall_is_flown_under_the_ceiling(meshes_dir):
     assert 0 < lost <= int((views < 3).sum())      # the facets the dropped would have seen are still short
     why = clearance_violation(FclClearance(mesh), np.asarray(doc["path"], float), p["safe_distance"], p["ground_z"])
     assert why is None, why
+
+
+@pytest.mark.slow
+def test_short_of_the_target_the_photos_that_add_no_view_leave_before_pruning(meshes_dir):
+    """The osrf water tower camera-grade is short of the target (its tank's facets are larger than a
+    photo at 5 mm/px): the set multi-cover still leaves out the photos that add no view (a route of
+    every candidate took minutes to prune on a building), the warning says why the target is out of
+    reach, and an independent recount agrees with the stats."""
+    name = "osrf_water_tower.stl"
+    doc = planner_core.plan(meshes_dir / name, CAMERA_GRADE).to_json()
+    mesh = _mesh(name, 1.0)
+    check_plan_document(doc, mesh)
+    stats, p = doc["stats"], doc["params"]
+    assert stats["coverage_inspectable"] < p["coverage_target"]
+    assert stats["preselection_dropped"] > 0
+    assert any("is below the target" in w and "never whole in one photo" in w for w in stats["warnings"])
+    views = recount_views(mesh, [v["position"] for v in doc["viewpoints"]], [v["direction"] for v in doc["viewpoints"]],
+                          PRESETS["mavic3e_wide"].model_dump(), p["max_range"], 5.0, 60.0, cap=3)
+    for k in ("1", "2", "3"):
+        assert abs((views >= int(k)).mean() - stats["coverage_by_views"][k]) <= 0.01, k

@@ -72,6 +72,22 @@ def test_selection_picks_as_the_brute_force_greedy():
             assert tally.count.tolist() == [len(views[f]) for f in range(len(centres))]
 
 
+def test_short_of_the_goal_the_photos_left_out_add_no_view():
+    """Where the goal is out of reach the cover runs until no photo adds a view (the planner then drops
+    the rest before pruning): none of the photos left out adds one to the views the chosen give."""
+    for seed in range(8):
+        positions, seen, centres = _scene(seed)
+        last = len(centres) - 1   # seen by one photo only: the goal is out of reach
+        seen = [s[s != last] for s in seen]
+        seen[0] = np.append(seen[0], last)
+        eligible = np.ones(len(centres), bool)
+        got, tally = select_photos(positions, seen, centres, 3, eligible, 1.0)
+        assert tally.count[last] == 1, seed
+        left = [p for p in range(len(positions)) if p not in got]
+        assert left, seed
+        assert all(tally.gain(positions[p], seen[p]) == 0 for p in left), seed
+
+
 def test_selection_from_shared_pairs_picks_as_the_brute_force_greedy():
     """The preselection's setup taken from a larger set's lines of sight (SightPairs.among, as the plan
     shares the first pass's): a subset of the photos, given in a shuffled order, so that within a facet
