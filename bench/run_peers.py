@@ -32,11 +32,10 @@ KIND = {"eth_bigben.stl": "tower", "paper_bigben": "tower", "osrf_water_tower.st
 
 CAMERA_CASE_TIMEOUT_S = 900
 # the camera-grade case (issue 15) runs alone (--camera-grade) on the meshes that plan camera-grade in a
-# minute or two; the others are named in peers.md with the reason (CAMERA_NOT_RUN)
+# minute or two; the others are named in peers.md, with the reason CAMERA_NOT_RUN gives where it has one
 CAMERA_MESHES = ("eth_bigben.stl", "eth_hoa_hakanaia.stl", "cgal_cactus.stl", "npm_bunny.stl", "fg_water_tower.stl",
-                 "bscout_elevated_tank.stl", "osrf_water_tower.stl")
-CAMERA_NOT_RUN = {"aco_model1.stl": "a camera-grade plan of it takes minutes: its spiral makes some 15k stops for pruning and "
-                                     "untangling (bench/results/camera_meshes.md; a building, not a tower or statue)"}
+                 "bscout_elevated_tank.stl", "osrf_water_tower.stl", "aco_model1.stl")
+CAMERA_NOT_RUN: dict[str, str] = {}
 
 
 def _option(argv: list[str], name: str) -> tuple[list[str], str | None]:
