@@ -131,11 +131,15 @@ def in_frame(rel: np.ndarray, direction: np.ndarray, right: np.ndarray, vertical
              camera: Camera) -> np.ndarray:
     """Which points, given relative to the camera (`rel` = point - p, shape (..., 3)), lie inside the
     rectangular frame of one view (direction, right, vertical: (3,) each, or broadcastable to rel)."""
+    return within_frame(np.einsum("...j,...j->...", rel, direction), np.einsum("...j,...j->...", rel, right),
+                        np.einsum("...j,...j->...", rel, vertical), camera)
+
+
+def within_frame(z: np.ndarray, x: np.ndarray, y: np.ndarray, camera: Camera) -> np.ndarray:
+    """The frame test on points given in the view's axes: z along the direction, x and y along its
+    horizontal and vertical axes."""
     th, tv = camera.half_tangents
-    z = np.einsum("...j,...j->...", rel, direction)
-    x = np.abs(np.einsum("...j,...j->...", rel, right))
-    y = np.abs(np.einsum("...j,...j->...", rel, vertical))
-    return (z > 0.0) & (x <= th * z) & (y <= tv * z)
+    return (z > 0.0) & (np.abs(x) <= th * z) & (np.abs(y) <= tv * z)
 
 
 def pitch_deg(directions: np.ndarray) -> np.ndarray:
@@ -163,7 +167,8 @@ def quality_ok(position: np.ndarray, centroids: np.ndarray, normals: np.ndarray,
     if gsd_mm is not None:
         ok &= camera.gsd_mm(dist) <= gsd_mm
     if max_incidence_deg is not None:
-        cos_inc = np.abs(np.einsum("ij,ij->i", los, np.broadcast_to(normals, shape + (3,)).reshape(-1, 3))) / np.maximum(dist, 1e-300)
+        normals = np.broadcast_to(normals, shape + (3,)).reshape(-1, 3)
+        cos_inc = np.abs(np.einsum("ij,ij->i", los, normals)) / np.maximum(dist, 1e-300)
         ok &= cos_inc >= math.cos(math.radians(max_incidence_deg)) - 1e-12
     return ok.reshape(shape)
 
@@ -327,11 +332,8 @@ class CameraVisibility(VisibilityModel):
         right, vertical = axes if axes is not None else (a[0] for a in frame_axes(direction))
         rel = pts - position
         dist2 = np.einsum("ij,ij->i", rel, rel)
-        # in_frame's test with the three axes in one product (this runs once per view on every vertex
-        # near the frame)
-        th, tv = self.camera.half_tangents
-        z, x, y = (rel @ np.stack([direction, right, vertical], axis=1)).T
-        inside = (z > 0.0) & (np.abs(x) <= th * z) & (np.abs(y) <= tv * z)
+        # the three axes in one product: this runs once per view on every vertex near the frame
+        inside = within_frame(*(rel @ np.stack([direction, right, vertical], axis=1)).T, self.camera)
         ids = ids[inside & (dist2 <= self.max_range * self.max_range) & (dist2 > 0)]
         if self.normals is not None and len(ids) * CULL_RATIO > len(self.faces):
             ids = self._facing(ids, position)
