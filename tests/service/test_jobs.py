@@ -216,10 +216,11 @@ def test_a_broker_outage_mid_plan(tmp_path):
                 seen.append(resource["progress"])
                 time.sleep(0.02)
             assert resource["status"] == "succeeded"
-            # progress went forward through the planner's stages while Redis was gone
-            percents = [p["percent"] for p in seen]
-            assert percents == sorted(percents)
-            assert any(0 < p["percent"] < 100 and p["stage"] not in ("queued", "starting") for p in seen), seen
+            # progress went on through the planner's stages while Redis was gone: the worker writes it to
+            # the database, and a stale report would show one stage only (the worker never lets the
+            # percent go back, so its order says nothing)
+            stages = {p["stage"] for p in seen if 0 < p["percent"] < 100} - {"queued", "starting"}
+            assert len(stages) >= 2, seen
             assert assert_error(client.get("/ready"), 503, "not_ready")["details"]["database"] == "ok"
             assert_error(post_mesh(client, mesh_path("eth_hoa_hakanaia.stl")), 503, "broker_unavailable")
 
