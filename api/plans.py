@@ -63,8 +63,8 @@ def render_json(content) -> bytes:
 
 async def poll_resource(db: Database, cache: ResourceCache, plan_id: str, who: Caller) -> Rendered:
     """GET /plans/<id>'s body and ETag. Polling is the service's hot path: on SQLite the reads are a local
-    file's and take microseconds, so they run on the event loop; PostgreSQL's go to the threadpool (a
-    network round trip must not hold up the process's other requests)."""
+    file's, cheaper than the hop to a thread, so they run on the event loop; PostgreSQL's go to the
+    threadpool (a network round trip must not hold up the process's other requests)."""
     if db.is_sqlite:
         return resource_rendered(db, cache, plan_id, who)
     return await run_in_threadpool(resource_rendered, db, cache, plan_id, who)

@@ -341,7 +341,7 @@ class CameraVisibility(VisibilityModel):
 
     def qualified(self, position: np.ndarray, facets: np.ndarray) -> np.ndarray:
         """Those of `facets` (seen by corner rays from `position`) that pass the centroid tests."""
-        # np.take: a row gather several times faster than fancy indexing
+        # np.take: a row gather cheaper than fancy indexing (this runs once per view)
         ok = quality_ok(position, np.take(self.centroids, facets, axis=0), np.take(self.facet_normals, facets, axis=0),
                         self.camera, self.gsd_limit_mm, self.max_incidence_deg)
         return facets[ok]

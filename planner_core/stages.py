@@ -22,8 +22,7 @@ from .load import LoadedMesh, load_mesh
 from .occupancy import build_occupancy, check_voxel_grid, longest_edges, oriented_facets
 from .params import PlanParams
 from .raycast import RayCaster
-from .route import ROUTE_ORDERS, DetourPlanner, OrderedStops, RouteBuilder, Stop, finalize
-from .route.stops import insertion_index
+from .route import ROUTE_ORDERS, DetourPlanner, OrderedStops, RouteBuilder, Stop, finalize, insertion_index
 from .safety import SafetyModel
 from .selection import select_photos
 from .skeleton import extract_skeleton
@@ -356,8 +355,7 @@ def _preselect(stops: list[Stop], sighting: Sighting, inspectable: np.ndarray, g
     of the inspectable facets have min_views, in route order, and the views they give; the other photos
     and the bare waypoints between them leave the route (counted as `preselection_dropped`). Where the
     photos fall short of the goal the cover goes on until no photo adds a view: those left add none
-    to the views taken, and pruning and untangling a route of every candidate cost minutes on a big
-    structure."""
+    to the views taken, and pruning and untangling a route of every candidate grow with its length."""
     pool = sighting.pool
     photos = list(dict.fromkeys(s.vp for s in stops if s.vp is not None))
     chosen, tally = select_photos(pool.vps.position[photos], [pool.seen[i] for i in photos], sighting.vis.centroids,

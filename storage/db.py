@@ -63,7 +63,8 @@ class Database:
         self.is_sqlite = self.engine.dialect.name == "sqlite"
         self._write = sessionmaker(self.engine.execution_options(sqlite_write=True), expire_on_commit=False)
         # reads run each statement on its own (no BEGIN/ROLLBACK round trips), on both databases
-        self._reader = self.engine.execution_options(sqlite_autocommit=True) if self.is_sqlite else self.engine.execution_options(isolation_level="AUTOCOMMIT")
+        self._reader = self.engine.execution_options(
+            **({"sqlite_autocommit": True} if self.is_sqlite else {"isolation_level": "AUTOCOMMIT"}))
 
     @contextmanager
     def write(self) -> Iterator[Session]:

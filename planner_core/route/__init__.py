@@ -12,9 +12,9 @@ from .length import estimated_length
 from .order import ROUTE_ORDERS, OrderedStops, ShortestOrder, SpiralOrder, StopOrder
 from .prune import prune_route
 from .spiral import RETRY_STEP_DEG, RouteBuilder
-from .stops import Stop, cheapest_insertion
+from .stops import Stop, cheapest_insertion, insertion_index
 from .local_search import untangle
 
 __all__ = ["DetourPlanner", "OrderedStops", "RETRY_STEP_DEG", "ROUTE_ORDERS", "RouteBuilder", "ShortestOrder",
-           "SpiralOrder", "Stop", "StopOrder", "cheapest_insertion", "estimated_length", "finalize", "prune_route",
-           "untangle"]
+           "SpiralOrder", "Stop", "StopOrder", "cheapest_insertion", "estimated_length", "finalize", "insertion_index",
+           "prune_route", "untangle"]

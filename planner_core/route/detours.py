@@ -64,8 +64,12 @@ class DetourPlanner:
         self._open_air = None
         self._in_open_air = {}
 
+    def _cells(self, points: np.ndarray) -> np.ndarray:
+        """The nearest grid cell of each point (k, 3), clipped to the grid."""
+        return np.clip(np.round((points - self.lo) / self.h).astype(int), 0, self.shape - 1)
+
     def _cell(self, p):
-        return tuple(np.clip(np.round((p - self.lo) / self.h).astype(int), 0, self.shape - 1))
+        return tuple(self._cells(p))
 
     def _anchor(self, p):
         """A free cell reachable from p by a certified straight segment."""
@@ -126,7 +130,7 @@ class DetourPlanner:
         lies in that cell's cube, all of it clear (the cell's margin), so it joins that cell; the others
         by a certified segment to a free cell near them (_anchor)."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        cells = np.clip(np.round((points - self.lo) / self.h).astype(int), 0, self.shape - 1)
+        cells = self._cells(points)
         out = self.component[cells[:, 0], cells[:, 1], cells[:, 2]].astype(np.int64)
         for k in np.nonzero(~self.free[cells[:, 0], cells[:, 1], cells[:, 2]])[0]:
             c = self._anchor(points[k])

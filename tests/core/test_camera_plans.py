@@ -134,7 +134,7 @@ def test_cooling_tower_outer_wall_is_flown_under_the_ceiling(meshes_dir):
 def test_short_of_the_target_the_photos_that_add_no_view_leave_before_pruning(meshes_dir):
     """The osrf water tower camera-grade is short of the target (its tank's facets are larger than a
     photo at 5 mm/px): the set multi-cover still leaves out the photos that add no view (a route of
-    every candidate took minutes to prune on a building), the warning says why the target is out of
+    every candidate is slow to prune on a big structure), the warning says why the target is out of
     reach, and an independent recount agrees with the stats."""
     name = "osrf_water_tower.stl"
     doc = planner_core.plan(meshes_dir / name, CAMERA_GRADE).to_json()
